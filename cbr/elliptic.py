@@ -1,0 +1,389 @@
+"""Elliptic-integral primitives of the planar elastica (paper Sec. 3.2, Table 2, App. B-C).
+
+Everything here is dimension-free in the angles and works on numpy arrays
+(broadcasting).  Symbols follow the paper:
+
+* ``z``  integration limit (rad), ``a`` and ``p`` the constants of the
+  integrand ``1/sqrt(a + p cos(t))`` (N, the same unit as the backbone force).
+* ``F(phi|m)``, ``E(phi|m)`` incomplete elliptic integrals of the first and
+  second kind in the *parameter* convention ``m = k**2`` (scipy's convention),
+  ``D(phi|m) = (F - E)/m = int sin^2 / sqrt(1 - m sin^2)``.
+
+Two layers:
+
+1. :func:`legendre` -- F, E, D and their m-derivatives for any amplitude in
+   ``[0, pi]`` and any parameter with ``m sin^2(phi) < 1`` (so also ``m < 0``
+   and ``m > 1``), evaluated through scipy's Carlson symmetric integrals
+   ``elliprf``/``elliprd``.  The symmetric forms have no removable
+   singularities at ``m = 0`` or ``m = 1``; that is why the model uses them.
+2. The paper's primitives ``I1+, Ic+, I1-, Ic-`` (Eqs. 25-28), the Table 2
+   integrals ``I1, Ic`` for its four phi ranges, ``Is`` (Eq. B11), the f = 0
+   limit (Eqs. 13-15), and backbones with turning points (theta' = 0 inside).
+
+Analytic partial derivatives (App. C) are returned wherever a function takes
+``deriv=True``.
+"""
+
+from __future__ import annotations
+
+import math as _m
+
+import numpy as np
+from scipy import special as _sp
+
+_rf, _rd = _sp.elliprf, _sp.elliprd
+
+__all__ = [
+    "legendre",
+    "legendre_scalar",
+    "i1_plus",
+    "ic_plus",
+    "i1_minus",
+    "ic_minus",
+    "backbone_integrals",
+    "SERIES_PARAMETER",
+]
+
+#: Below this |m| the m-derivative of D uses its power series (the closed form
+#: has a 1/m cancellation).  Four terms leave a relative error below 1e-5 m^4.
+SERIES_PARAMETER = 1e-3
+
+
+def _sin4_over_delta3_small(phi, m):
+    """T2 = int_0^phi sin^4 (1 - m sin^2)^(-3/2) for |m| < SERIES_PARAMETER (4 series terms)."""
+    s2p, s4p, s6p = np.sin(2 * phi), np.sin(4 * phi), np.sin(6 * phi)
+    S4 = 3 * phi / 8 - s2p / 4 + s4p / 32
+    S6 = 5 * phi / 16 - 15 * s2p / 64 + 3 * s4p / 64 - s6p / 192
+    S8 = 35 * phi / 128 - 7 * s2p / 32 + 7 * s4p / 128 - np.sin(6 * phi) / 96 + np.sin(8 * phi) / 1024
+    S10 = (63 * phi / 256 - 105 * s2p / 512 + 15 * s4p / 256 - 45 * s6p / 3072
+           + 5 * np.sin(8 * phi) / 2048 - np.sin(10 * phi) / 5120)
+    return S4 + 1.5 * m * S6 + 1.875 * m * m * S8 + 2.1875 * m**3 * S10
+
+
+def _sin4_over_delta3(phi, m, F, U2):
+    """T2 = int sin^4/Delta^3 = ([s c/Delta] - F + (2 - m) U2)/m, series for small |m|."""
+    s, c = np.sin(phi), np.cos(phi)
+    small = np.abs(m) < SERIES_PARAMETER
+    ms = np.where(small, 1.0, m)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        closed = (s * c / np.sqrt(1.0 - m * s * s) - F + (2.0 - m) * U2) / ms
+    if np.any(small):
+        return np.where(small, _sin4_over_delta3_small(phi, m), closed)
+    return closed
+
+
+def _legendre_principal(phi, m, deriv):
+    s, c = np.sin(phi), np.cos(phi)
+    s2, c2 = s * s, c * c
+    d2 = 1.0 - m * s2
+    F = s * _sp.elliprf(c2, d2, 1.0)
+    s3 = s2 * s / 3.0
+    D = s3 * _sp.elliprd(c2, d2, 1.0)
+    E = F - m * D
+    if not deriv:
+        return F, E, D, None, None, None
+    U2 = s3 * _sp.elliprd(c2, 1.0, d2)  # int sin^2 / Delta^3
+    F_m = 0.5 * U2
+    E_m = -0.5 * D
+    D_m = 0.5 * _sin4_over_delta3(phi, m, F, U2)
+    return F, E, D, F_m, E_m, D_m
+
+
+def _legendre_scalar_principal(phi: float, m: float):
+    s, c = _m.sin(phi), _m.cos(phi)
+    s2 = s * s
+    c2 = c * c
+    d2 = 1.0 - m * s2
+    F = s * float(_rf(c2, d2, 1.0))
+    s3 = s2 * s / 3.0
+    D = s3 * float(_rd(c2, d2, 1.0))
+    U2 = s3 * float(_rd(c2, 1.0, d2))
+    if abs(m) < SERIES_PARAMETER:
+        T2 = float(_sin4_over_delta3_small(phi, m))
+    else:
+        T2 = (s * c / _m.sqrt(d2) - F + (2.0 - m) * U2) / m
+    return F, F - m * D, D, 0.5 * U2, -0.5 * D, 0.5 * T2
+
+
+def legendre_scalar(phi: float, m: float):
+    """Scalar :func:`legendre` with derivatives: (F, E, D, F_m, E_m, D_m).
+
+    The solver's hot path: plain floats are about three times cheaper than
+    numpy arrays of four elements.
+    """
+    if phi <= 0.5 * _m.pi:
+        return _legendre_scalar_principal(phi, m)
+    lo = _legendre_scalar_principal(_m.pi - phi, m)
+    co = _legendre_scalar_principal(0.5 * _m.pi, m)
+    return tuple(2.0 * b - a for a, b in zip(lo, co))
+
+
+def legendre(phi, m, deriv: bool = False):
+    """Incomplete integrals F, E, D at amplitude ``phi`` in [0, pi], parameter ``m``.
+
+    Requires ``m sin(phi)^2 < 1``; amplitudes past pi/2 (a backbone beyond its
+    turning point) need ``m < 1`` and use ``X(phi) = 2 X(pi/2) - X(pi - phi)``.
+
+    Returns ``(F, E, D)`` or, with ``deriv``, ``(F, E, D, F_m, E_m, D_m)``
+    (partials with respect to m at fixed phi; the phi-partials are the
+    integrands ``1/Delta``, ``Delta``, ``sin^2/Delta``).
+    """
+    phi = np.asarray(phi, dtype=float)
+    m = np.asarray(m, dtype=float)
+    phi, m = np.broadcast_arrays(phi, m)
+    upper = phi > 0.5 * np.pi
+    if not np.any(upper):
+        res = _legendre_principal(phi, m, deriv)
+        return res if deriv else res[:3]
+    lower = _legendre_principal(np.where(upper, np.pi - phi, phi), m, deriv)
+    half = np.full_like(phi, 0.5 * np.pi)
+    comp = _legendre_principal(half, np.where(upper, m, 0.0), deriv)
+    out = []
+    for lo, co in zip(lower, comp):
+        if lo is None:
+            out.append(None)
+            continue
+        out.append(np.where(upper, 2.0 * co - lo, lo))
+    return tuple(out) if deriv else tuple(out[:3])
+
+
+# ---------------------------------------------------------------------------
+# The paper's primitives, Eqs. (25)-(28).  I1+(z,a,p) = int_0^z dt/sqrt(a+p cos t)
+# Ic+(z,a,p) = int_0^z cos t dt/sqrt(a+p cos t); the "-" versions have a - p cos t.
+# ---------------------------------------------------------------------------
+
+def _plus_noninflectional(z, a, p, deriv):
+    """a > p branch of Eqs. (25)-(26), also valid for p < 0 (Eq. 27's integrand).
+
+    a + p cos t = Q (1 - n sin^2(t/2)) with Q = a + p, n = 2p/(a+p).
+    I1 = 2/sqrt(Q) F(z/2|n),  Ic = I1 - 4/sqrt(Q) D(z/2|n)  (cos t = 1 - 2 sin^2(t/2)),
+    the second being Eq. (26) rewritten without its 1/p cancellation.
+    """
+    Q = a + p
+    n = 2.0 * p / Q
+    w = 0.5 * z
+    if not deriv:
+        F, E, D = legendre(w, n)
+        rq = 1.0 / np.sqrt(Q)
+        return 2.0 * rq * F, 2.0 * rq * (F - 2.0 * D)
+    F, E, D, F_m, E_m, D_m = legendre(w, n, deriv=True)
+    rq = 1.0 / np.sqrt(Q)
+    I1 = 2.0 * rq * F
+    Ic = 2.0 * rq * (F - 2.0 * D)
+    denom = np.sqrt(a + p * np.cos(z))
+    I1_z = 1.0 / denom
+    Ic_z = np.cos(z) / denom
+    # partials in (Q, n), then chain to (a, p): dQ = da + dp, dn = (2 dp - n dQ)/Q
+    I1_Q, Ic_Q = -0.5 * I1 / Q, -0.5 * Ic / Q
+    I1_n, Ic_n = 2.0 * rq * F_m, 2.0 * rq * (F_m - 2.0 * D_m)
+    I1_a = I1_Q - I1_n * n / Q
+    Ic_a = Ic_Q - Ic_n * n / Q
+    I1_p = I1_a + I1_n * 2.0 / Q
+    Ic_p = Ic_a + Ic_n * 2.0 / Q
+    return I1, Ic, (I1_z, I1_a, I1_p), (Ic_z, Ic_a, Ic_p)
+
+
+def _plus_inflectional(z, a, p, deriv):
+    """p > |a| branch of Eqs. (25)-(26): amplitude gamma with sin(gamma) = sin(z/2)/k_p.
+
+    I1 = sqrt(2/p) F(gamma|m_p), Ic = sqrt(2/p) (2E(gamma|m_p) - F(gamma|m_p)),
+    m_p = k_p^2 = (a+p)/(2p).  Valid for 0 <= z <= z_max = arccos(-a/p).
+    """
+    mp = (a + p) / (2.0 * p)
+    u = np.sin(0.5 * z)
+    sg = np.clip(u / np.sqrt(mp), -1.0, 1.0)
+    g = np.arcsin(sg)
+    res = legendre(g, mp, deriv=deriv)
+    F, E = res[0], res[1]
+    pre = np.sqrt(2.0 / p)
+    I1 = pre * F
+    Ic = pre * (2.0 * E - F)
+    if not deriv:
+        return I1, Ic
+    F_m, E_m = res[3], res[4]
+    denom = np.sqrt(a + p * np.cos(z))
+    I1_z = 1.0 / denom
+    Ic_z = np.cos(z) / denom
+    # gamma depends on m_p: cos(g) dg = -u/(2 m_p^1.5) dm_p; Delta(g) = cos(z/2)
+    delta = np.sqrt(np.maximum(1.0 - mp * sg * sg, 0.0))
+    g_m = -sg / (2.0 * mp * np.cos(g))
+    I1_mp = pre * (F_m + g_m / delta)
+    Ic_mp = pre * (2.0 * E_m - F_m + g_m * (2.0 * delta - 1.0 / delta))
+    mp_a = 1.0 / (2.0 * p)
+    mp_p = -a / (2.0 * p * p)
+    I1_a, Ic_a = I1_mp * mp_a, Ic_mp * mp_a
+    I1_p = -0.5 * I1 / p + I1_mp * mp_p
+    Ic_p = -0.5 * Ic / p + Ic_mp * mp_p
+    return I1, Ic, (I1_z, I1_a, I1_p), (Ic_z, Ic_a, Ic_p)
+
+
+def _plus(z, a, p, deriv):
+    z, a, p = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (z, a, p)))
+    infl = p > np.abs(a)
+    if not np.any(infl):
+        return _plus_noninflectional(z, a, p, deriv)
+    if np.all(infl):
+        return _plus_inflectional(z, a, p, deriv)
+    r1 = _plus_noninflectional(z, np.where(infl, p + 1.0, a), p, deriv)
+    r2 = _plus_inflectional(z, np.where(infl, a, 0.0), np.where(infl, p, 1.0), deriv)
+    out = [np.where(infl, r2[0], r1[0]), np.where(infl, r2[1], r1[1])]
+    if deriv:
+        for k in (2, 3):
+            out.append(tuple(np.where(infl, b, c) for c, b in zip(r1[k], r2[k])))
+    return tuple(out)
+
+
+def i1_plus(z, a, p, deriv: bool = False):
+    """Eq. (25): int_0^z dt / sqrt(a + p cos t).  deriv -> (value, (d/dz, d/da, d/dp))."""
+    r = _plus(z, a, p, deriv)
+    return (r[0], r[2]) if deriv else r[0]
+
+
+def ic_plus(z, a, p, deriv: bool = False):
+    """Eq. (26): int_0^z cos t dt / sqrt(a + p cos t)."""
+    r = _plus(z, a, p, deriv)
+    return (r[1], r[3]) if deriv else r[1]
+
+
+def i1_minus(z, a, p, deriv: bool = False):
+    """Eq. (27): int_0^z dt / sqrt(a - p cos t), a > p.
+
+    Evaluated as the a > p form of Eq. (25) with p -> -p (negative parameter
+    n = -2p/(a-p)); identical to Eq. (27)'s amplitude gamma_za- by Jacobi's
+    imaginary-modulus transformation, but free of its 1/p terms.
+    """
+    r = _plus_noninflectional(*np.broadcast_arrays(*(np.asarray(v, float) for v in (z, a, -np.asarray(p)))), deriv)
+    if not deriv:
+        return r[0]
+    dz, da, dp = r[2]
+    return r[0], (dz, da, -dp)
+
+
+def ic_minus(z, a, p, deriv: bool = False):
+    """Eq. (28): int_0^z cos t dt / sqrt(a - p cos t), a > p."""
+    r = _plus_noninflectional(*np.broadcast_arrays(*(np.asarray(v, float) for v in (z, a, -np.asarray(p)))), deriv)
+    if not deriv:
+        return r[1]
+    dz, da, dp = r[3]
+    return r[1], (dz, da, -dp)
+
+
+# ---------------------------------------------------------------------------
+# Table 2 and Eq. (B11): integrals of one backbone of one subsegment.
+# ---------------------------------------------------------------------------
+
+def _wrap(angle):
+    """Wrap to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
+    """I1, Ic, Is of Eqs. (B4), (B9), (B10) for one backbone (arrays broadcast).
+
+    Parameters
+    ----------
+    f : force magnitude on the backbone tip, N (>= 0).
+    phi : force direction in the SPS frame, rad (any value; wrapped).
+    m : tip moment (z component), N m.  m < 0 is the ordinary downward bend.
+    alpha : subsegment bending angle, rad, in (0, pi].
+    EI : bending stiffness, N m^2.
+    turn_base, turn_tip : the backbone's tangent angle reverses (theta' = 0)
+        between the base (tip) and the rest of the backbone.  Only possible
+        in the inflectional case f > |a|.  ``turn_tip`` is implied by m > 0.
+
+    Returns ``(I1, Ic, Is)`` in 1/sqrt(N): the backbone length is
+    ``sqrt(EI/2) I1`` and, with Eqs. (16)-(17), its chord follows.
+
+    The four phi ranges of Table 2 are used for monotone backbones; f = 0 uses
+    Eqs. (13)-(15); backbones with turning points are split at the turning
+    angle, each piece again a Table 2 primitive (complete at the turning point).
+    """
+    f, phi, m, alpha, EI = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (f, phi, m, alpha, EI)))
+    turn_tip = np.asarray(turn_tip, bool) | (m > 0)
+    turn_base = np.broadcast_to(np.asarray(turn_base, bool), f.shape)
+    phi = _wrap(phi)
+    a = m * m / (2.0 * EI) + f * np.cos(alpha + phi)
+    D0 = a - f * np.cos(phi)
+    DL = m * m / (2.0 * EI)
+    zero = f == 0.0
+    fs = np.where(zero, 1.0, f)
+
+    # Table 2, case by case (monotone backbones)
+    c1 = (phi > 0) & (alpha + phi <= np.pi)
+    c2 = (phi > 0) & (alpha + phi > np.pi)
+    c3 = (phi <= 0) & (alpha + phi > 0)
+    c4 = (phi <= 0) & (alpha + phi <= 0)
+    I1 = np.full(f.shape, np.nan)
+    Ic = np.full(f.shape, np.nan)
+    for case, args in (
+        (c1, ((np.pi - phi, 1.0), (np.pi - alpha - phi, -1.0))),
+        (c2, ((alpha + phi - np.pi, 1.0), (np.pi - phi, 1.0))),
+        (c4, ((alpha + phi + np.pi, 1.0), (np.pi + phi, -1.0))),
+    ):
+        if not np.any(case):
+            continue
+        ((z1, s1), (z2, s2)) = args
+        aa, pp = np.where(case, a, 2.0), np.where(case, fs, 1.0)
+        z1 = np.where(case, z1, 0.0)
+        z2 = np.where(case, z2, 0.0)
+        # I1 = s1*I1+(z1) + s2*I1+(z2); Ic has the opposite sign (cos(pi - t) = -cos t)
+        I1 = np.where(case, s1 * i1_plus(z1, aa, pp) + s2 * i1_plus(z2, aa, pp), I1)
+        Ic = np.where(case, -(s1 * ic_plus(z1, aa, pp) + s2 * ic_plus(z2, aa, pp)), Ic)
+    if np.any(c3):
+        aa, pp = np.where(c3, a, 2.0), np.where(c3, fs, 1.0)
+        z1, z2 = np.where(c3, alpha + phi, 0.0), np.where(c3, -phi, 0.0)
+        I1 = np.where(c3, i1_minus(z1, aa, pp) + i1_minus(z2, aa, pp), I1)
+        Ic = np.where(c3, ic_minus(z1, aa, pp) + ic_minus(z2, aa, pp), Ic)
+
+    # Turning points: in t = pi - theta the band a + f cos t >= 0 is |t| <= t_max.
+    turning = (turn_tip | turn_base) & ~zero
+    if np.any(turning):
+        t0 = _wrap(np.pi - phi)
+        tL = t0 - alpha
+        aa, pp = np.where(turning, a, -2.0), np.where(turning, fs, 1.0)
+        tmax = np.arccos(np.clip(-aa / pp, -1.0, 1.0))
+        K1c, Kcc = i1_plus(tmax, aa, pp), ic_plus(tmax, aa, pp)
+
+        def odd(fun, t):
+            return np.sign(t) * fun(np.abs(t), aa, pp)
+
+        k1_0, k1_L = odd(i1_plus, t0), odd(i1_plus, tL)
+        kc_0, kc_L = odd(ic_plus, t0), odd(ic_plus, tL)
+        # path lengths in t: base (t0) -> [+tmax] -> ... -> [-tmax] -> tip (tL)
+        sb = np.where(turn_base, 1.0, 0.0)
+        st = np.where(turn_tip, 1.0, 0.0)
+        sign0 = np.where(turn_base, -1.0, 1.0)
+        signL = np.where(turn_tip, 1.0, -1.0)
+        I1t = sign0 * k1_0 + signL * k1_L + 2.0 * (sb + st) * K1c
+        Ict = -(sign0 * kc_0 + signL * kc_L + 2.0 * (sb + st) * Kcc)
+        I1 = np.where(turning, I1t, I1)
+        Ic = np.where(turning, Ict, Ic)
+
+    # Eq. (B11), in the form 2/f (sigma_L sqrt(D_L) - sigma_0 sqrt(D_0)) and, for
+    # monotone backbones, without its 1/f cancellation.
+    sq0 = np.sqrt(np.maximum(D0, 0.0))
+    sqL = np.sqrt(DL)
+    mono = ~(turn_tip | turn_base)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Is_mono = 2.0 * (np.cos(phi) - np.cos(alpha + phi)) / (sqL + sq0)
+        sig0 = np.where(turn_base, -1.0, 1.0)
+        sigL = np.where(turn_tip, -1.0, 1.0)
+        Is_turn = 2.0 / fs * (sigL * sqL - sig0 * sq0)
+    Is = np.where(mono, Is_mono, Is_turn)
+
+    # f = 0: Eqs. (13)-(15) (pure moment, circular arc)
+    if np.any(zero):
+        am = np.sqrt(2.0 * EI) / np.abs(np.where(zero, m, 1.0))
+        I1 = np.where(zero, am * alpha, I1)
+        # Eqs. (14)-(15) give Int_c, Int_s directly; convert back to the B4 frame
+        intc = am * np.sin(alpha)
+        ints = am * (np.cos(alpha) - 1.0)
+        Ic = np.where(zero, np.cos(phi) * intc + np.sin(phi) * ints, Ic)
+        Is = np.where(zero, np.sin(phi) * intc - np.cos(phi) * ints, Is)
+    return I1, Ic, Is
+
+
+def int_cs(Ic, Is, phi):
+    """Eqs. (16)-(17): Int_c = cos(phi) Ic + sin(phi) Is, Int_s = sin(phi) Ic - cos(phi) Is."""
+    c, s = np.cos(phi), np.sin(phi)
+    return c * Ic + s * Is, s * Ic - c * Is
