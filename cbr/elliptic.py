@@ -159,6 +159,11 @@ def _plus_noninflectional(z, a, p, deriv):
     I1 = 2/sqrt(Q) F(z/2|n),  Ic = I1 - 4/sqrt(Q) D(z/2|n)  (cos t = 1 - 2 sin^2(t/2)),
     the second being Eq. (26) rewritten without its 1/p cancellation.
     """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _plus_noninflectional_impl(z, a, p, deriv)
+
+
+def _plus_noninflectional_impl(z, a, p, deriv):
     Q = a + p
     n = 2.0 * p / Q
     w = 0.5 * z
@@ -189,6 +194,11 @@ def _plus_inflectional(z, a, p, deriv):
     I1 = sqrt(2/p) F(gamma|m_p), Ic = sqrt(2/p) (2E(gamma|m_p) - F(gamma|m_p)),
     m_p = k_p^2 = (a+p)/(2p).  Valid for 0 <= z <= z_max = arccos(-a/p).
     """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _plus_inflectional_impl(z, a, p, deriv)
+
+
+def _plus_inflectional_impl(z, a, p, deriv):
     mp = (a + p) / (2.0 * p)
     u = np.sin(0.5 * z)
     sg = np.clip(u / np.sqrt(mp), -1.0, 1.0)
@@ -341,8 +351,12 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
         t0 = _wrap(np.pi - phi)
         tL = t0 - alpha
         aa, pp = np.where(turning, a, -2.0), np.where(turning, fs, 1.0)
-        tmax = np.arccos(np.clip(-aa / pp, -1.0, 1.0))
-        K1c, Kcc = i1_plus(tmax, aa, pp), ic_plus(tmax, aa, pp)
+        # complete integrals at the turning angle, directly (an amplitude computed
+        # as arcsin(~1) would lose half the digits)
+        mp = (aa + pp) / (2.0 * pp)
+        Kc, Ec, _ = legendre(np.full_like(mp, 0.5 * np.pi), np.where(mp < 1.0, mp, 0.0))
+        pre = np.sqrt(2.0 / pp)
+        K1c, Kcc = pre * Kc, pre * (2.0 * Ec - Kc)
 
         def odd(fun, t):
             return np.sign(t) * fun(np.abs(t), aa, pp)

@@ -86,6 +86,14 @@ class SubsegmentSolution:
     curvature: tuple | None = None  #: solver state (null vector, curvature) reused by warm starts
 
     @property
+    def EI_nm2(self) -> np.ndarray:
+        return self.geometry.EI
+
+    @property
+    def pitch_radius_m(self) -> float:
+        return self.geometry.pitch_radius_m
+
+    @property
     def full_residual(self) -> np.ndarray:
         """The paper's 13 constraint rows (Eqs. 1, 12, 24) at this solution, SI units.
 
@@ -457,19 +465,81 @@ def solve_subsegment(
         if x0.shape != (8,) or not np.all(np.isfinite(x0)):
             raise ParameterError("warm_start", warm_start, "a SubsegmentSolution or 8 finite numbers")
         try:
-            curv = warm_start.curvature if isinstance(warm_start, SubsegmentSolution) else None
-            x, it, r, curv = _newton_kkt(x0, alpha, delta, geom, res, curvature=curv)
-            return _build_solution(x, alpha, delta, geom, it, r, curv)
+            curv0 = warm_start.curvature if isinstance(warm_start, SubsegmentSolution) else None
+            x, it, r, curv = _newton_kkt(x0, alpha, delta, geom, res, curvature=curv0)
         except ConvergenceError:
             pass  # fall back to a cold solve
+        else:
+            if _on_branch(x, res):
+                return _build_solution(x, alpha, delta, geom, it, r, curv)
+            a_ws = warm_start.alpha_rad if isinstance(warm_start, SubsegmentSolution) else None
+            if a_ws is not None and a_ws < alpha:
+                a_fold = _locate_fold(x0, a_ws, alpha, delta, geom, res, curv0)
+                raise FoldError(a_fold, alpha, r, it)
     if alpha <= CONTINUATION_ABOVE_RAD:
         x, it, r, curv = _newton_kkt(circular_guess(alpha, delta, geom, res), alpha, delta, geom, res)
-        return _build_solution(x, alpha, delta, geom, it, r, curv)
+        if _on_branch(x, res):
+            return _build_solution(x, alpha, delta, geom, it, r, curv)
     return _continuation(alpha, delta, geom, res)
 
 
+def objective_is_smooth(res: Resolution) -> bool:
+    """Eq. (23) is smooth in the signed forces unless a weighted backbone has f_user != 0.
+
+    (|F| - f_user)^2 has a kink at F = 0 when f_user != 0 (mode 2): where a
+    backbone force changes sign the minimiser jumps to another local minimum.
+    """
+    weighted = np.any(res.W != 0.0, axis=0)
+    return bool(np.all(res.f_user[weighted] == 0.0))
+
+
+def _force_free_weights(res: Resolution) -> np.ndarray | None:
+    """For a resolution that asks one combination w.F of the forces to vanish
+    (f_user = 0 and rank(W) = 1, e.g. mode 1: the primary force-free), return w."""
+    if np.any(res.f_user != 0.0):
+        return None
+    vals, vecs = np.linalg.eigh(res.W)
+    if np.sum(vals > 1e-12 * vals.max()) != 1:
+        return None
+    return vecs[:, -1] * math.sqrt(vals[-1])
+
+
+#: On a force-free branch the vanishing force combination stays below this (N).
+FORCE_FREE_TOL = 1e-8
+
+
+def _on_branch(x, res: Resolution) -> bool:
+    """False when a force-free resolution's optimum no longer has the force free.
+
+    Past the fold of the branch where w.F = 0 (mode 1: 77.58 deg for Table 1)
+    the minimiser of (w.F)^2 moves to a point with w.F != 0 on another part of
+    the equilibrium family; that is another branch, and is refused.
+    """
+    w = _force_free_weights(res)
+    return w is None or abs(float(w @ x[:4])) / max(float(np.linalg.norm(w)), 1e-300) < FORCE_FREE_TOL
+
+
+def _locate_fold(x_good, a_good, a_bad, delta, geom, res, curv):
+    """Bisection in alpha between a solved angle and a failed one; returns the last good angle."""
+    for _ in range(40):
+        if abs(a_bad - a_good) < 1e-6:
+            break
+        a_mid = 0.5 * (a_good + a_bad)
+        try:
+            x, _, _, c2 = _newton_kkt(x_good, a_mid, delta, geom, res, max_iter=25, curvature=curv)
+            ok = _on_branch(x, res)
+        except ConvergenceError:
+            ok = False
+        if ok:
+            x_good, a_good, curv = x, a_mid, c2
+        else:
+            a_bad = a_mid
+    return a_good
+
+
 def _continuation(alpha, delta, geom, res) -> SubsegmentSolution:
-    a_cur = CONTINUATION_ABOVE_RAD
+    smooth = objective_is_smooth(res)
+    a_cur = min(CONTINUATION_ABOVE_RAD, 0.25 * alpha)
     x, it_total, r, curv = _newton_kkt(circular_guess(a_cur, delta, geom, res), a_cur, delta, geom, res)
     step = _CONTINUATION_STEP_RAD
     x_prev, a_prev = None, None
@@ -482,10 +552,13 @@ def _continuation(alpha, delta, geom, res) -> SubsegmentSolution:
             guess = x
         try:
             x_new, it, r, curv = _newton_kkt(guess, a_next, delta, geom, res, max_iter=25)
-            # a jump in the loads means another branch: refuse it
-            jump = np.abs(x_new - x).max() / max(np.abs(x).max(), 1e-12)
-            if jump > 0.5 and step > 2 * _MIN_STEP_RAD:
+            # a correction much larger than the predicted change means another branch
+            predicted = max(float(np.abs(guess - x).max()), 1e-3 * float(np.abs(x).max()))
+            jump = float(np.abs(x_new - guess).max()) / predicted
+            if smooth and jump > 0.5 and step > 2 * _MIN_STEP_RAD:
                 raise ConvergenceError("branch jump", r, it, a_next)
+            if not _on_branch(x_new, res):
+                raise ConvergenceError("left the force-free branch", r, it, a_next)
         except ConvergenceError as exc:
             step *= 0.5
             if step < _MIN_STEP_RAD:
