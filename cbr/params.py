@@ -99,6 +99,7 @@ class SubsegmentGeometry:
         check_positive("pitch_radius_m", self.pitch_radius_m)
         if len(self.tubes) != 4 or not all(isinstance(t, Tube) for t in self.tubes):
             raise ParameterError("tubes", self.tubes, "four Tube objects in backbone order 1, 2, 3, p")
+        object.__setattr__(self, "_EI", tuple(t.bending_stiffness_nm2 for t in self.tubes))
 
     @property
     def EI(self) -> np.ndarray:
@@ -107,7 +108,7 @@ class SubsegmentGeometry:
 
     @property
     def EI_tuple(self) -> tuple[float, float, float, float]:
-        return tuple(t.bending_stiffness_nm2 for t in self.tubes)
+        return self._EI
 
     @classmethod
     def uniform(

@@ -53,6 +53,8 @@ CONSTRAINT_TOL = 1e-12
 OPTIMALITY_TOL = 1e-10
 _MAX_ITER = 60
 _FD_STEP = 1e-7
+#: A warm start re-measures the constraint curvature after this many solves without.
+_CURVATURE_MAX_AGE = 3
 _DEBUG = False
 #: Above this bending angle a cold solve walks up from a small angle in steps,
 #: so that it stays on the branch connected to the straight configuration.
@@ -84,6 +86,9 @@ class SubsegmentSolution:
     iterations: int
     residual: float  #: max scaled residual of the solver's constraints
     curvature: tuple | None = None  #: solver state (null vector, curvature) reused by warm starts
+    resolution: Resolution | None = None
+    #: (alpha, x) of the solution this one was warm-started from: a secant predictor for sweeps
+    predecessor: tuple | None = None
 
     @property
     def EI_nm2(self) -> np.ndarray:
@@ -314,7 +319,7 @@ class _Problem:
     def eval(self, y):
         """(c, Js, gy, Hy) at scaled point y; None when a backbone is not real there."""
         x = y * self.xs
-        c, J, _, _, _ = self.ctx.constraints(x)
+        c, J, _, self.lengths, self.chords = self.ctx.constraints(x)
         if not math.isfinite(float(c.sum()) + float(J.sum())):
             return None
         F = x[:4]
@@ -363,10 +368,15 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
     ev = prob.eval(y)
     if ev is None:
         raise ConvergenceError("initial guess outside the domain of real backbones", float("nan"), 0, alpha)
+    ev_lengths = (prob.lengths, prob.chords)
+    age = 0
     if curvature is not None:
-        n_prev, Hn_cached = (np.asarray(v, float) for v in curvature)
+        n_prev, Hn_cached, age = np.asarray(curvature[0], float), np.asarray(curvature[1], float), curvature[2]
+        if age >= _CURVATURE_MAX_AGE:
+            Hn_cached, age = None, 0
     else:
         n_prev, Hn_cached = None, None
+    measured = False
     resid = np.inf
     resid_old = np.inf
     it = 0
@@ -396,6 +406,7 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
                 if ev_eps is not None:
                     Hn = Hn - sign * (ev_eps[1] - Js).T @ lam / _FD_STEP
                 Hn_cached = Hn
+                measured = True
             else:
                 Hn = Hn_cached
             h = float(n @ Hn)
@@ -404,7 +415,7 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
             pz = -(grad_red + float(Hn @ py)) / h
             step = py + pz * n
             if resid < CONSTRAINT_TOL and abs(grad_red) < OPTIMALITY_TOL and np.abs(step).max() < 1e-9:
-                return y * prob.xs, it, resid, (n, Hn_cached)
+                return y * prob.xs, it, resid, (n, Hn_cached, 0 if measured else age + 1, ev_lengths)
             t = 1.0
             for _ in range(40):
                 ev_new = prob.eval(y + t * step)
@@ -417,13 +428,19 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
                 raise ConvergenceError("line search failed", resid, it, alpha)
             y = y + t * step
             ev = ev_new
+            ev_lengths = (prob.lengths, prob.chords)
     except np.linalg.LinAlgError:
         raise ConvergenceError("singular constraint Jacobian", resid, it, alpha) from None
     raise ConvergenceError("subsegment solve did not converge", resid, max_iter, alpha)
 
 
-def _build_solution(x, alpha, delta, geom, iters, resid, curvature=None) -> SubsegmentSolution:
-    _, _, _, lengths, chords = reduced_constraints(x, alpha, delta, geom, deriv=False)
+def _build_solution(x, alpha, delta, geom, iters, resid, curvature=None, resolution=None,
+                    predecessor=None) -> SubsegmentSolution:
+    if curvature is not None and len(curvature) == 4:
+        lengths, chords = curvature[3]
+        curvature = curvature[:3]
+    else:
+        _, _, _, lengths, chords = reduced_constraints(x, alpha, delta, geom, deriv=False)
     return SubsegmentSolution(
         alpha_rad=float(alpha),
         delta_rad=float(delta),
@@ -435,6 +452,8 @@ def _build_solution(x, alpha, delta, geom, iters, resid, curvature=None) -> Subs
         iterations=iters,
         residual=resid,
         curvature=curvature,
+        resolution=resolution,
+        predecessor=predecessor,
     )
 
 
@@ -464,14 +483,30 @@ def solve_subsegment(
         x0 = warm_start.as_vector() if isinstance(warm_start, SubsegmentSolution) else np.asarray(warm_start, float)
         if x0.shape != (8,) or not np.all(np.isfinite(x0)):
             raise ParameterError("warm_start", warm_start, "a SubsegmentSolution or 8 finite numbers")
+        guess = x0
+        curv0 = None
+        pred = None
+        if isinstance(warm_start, SubsegmentSolution):
+            curv0 = warm_start.curvature
+            pred = (warm_start.alpha_rad, x0)
+            prev = warm_start.predecessor
+            same = (warm_start.delta_rad == delta and warm_start.geometry == geom
+                    and warm_start.resolution == res)
+            if same and prev is not None:
+                da_prev = warm_start.alpha_rad - prev[0]
+                da = alpha - warm_start.alpha_rad
+                if da_prev != 0.0 and 0.0 < da / da_prev <= 2.0:
+                    guess = x0 + (x0 - prev[1]) * (da / da_prev)  # secant predictor
         try:
-            curv0 = warm_start.curvature if isinstance(warm_start, SubsegmentSolution) else None
-            x, it, r, curv = _newton_kkt(x0, alpha, delta, geom, res, curvature=curv0)
+            x, it, r, curv = _newton_kkt(guess, alpha, delta, geom, res, curvature=curv0)
         except ConvergenceError:
-            pass  # fall back to a cold solve
-        else:
+            try:
+                x, it, r, curv = _newton_kkt(x0, alpha, delta, geom, res, curvature=curv0)
+            except ConvergenceError:
+                x = None
+        if x is not None:
             if _on_branch(x, res):
-                return _build_solution(x, alpha, delta, geom, it, r, curv)
+                return _build_solution(x, alpha, delta, geom, it, r, curv, res, pred)
             a_ws = warm_start.alpha_rad if isinstance(warm_start, SubsegmentSolution) else None
             if a_ws is not None and a_ws < alpha:
                 a_fold = _locate_fold(x0, a_ws, alpha, delta, geom, res, curv0)
@@ -479,7 +514,7 @@ def solve_subsegment(
     if alpha <= CONTINUATION_ABOVE_RAD:
         x, it, r, curv = _newton_kkt(circular_guess(alpha, delta, geom, res), alpha, delta, geom, res)
         if _on_branch(x, res):
-            return _build_solution(x, alpha, delta, geom, it, r, curv)
+            return _build_solution(x, alpha, delta, geom, it, r, curv, res)
     return _continuation(alpha, delta, geom, res)
 
 
@@ -568,4 +603,4 @@ def _continuation(alpha, delta, geom, res) -> SubsegmentSolution:
         x_prev, a_prev = x, a_cur
         x, a_cur = x_new, a_next
         step = min(step * 1.5, _CONTINUATION_STEP_RAD)
-    return _build_solution(x, alpha, delta, geom, it_total, r, curv)
+    return _build_solution(x, alpha, delta, geom, it_total, r, curv, res)

@@ -258,7 +258,12 @@ def test_legendre_scalar_matches_array(region):
         assert len(sc) == 6
         for k in range(6):
             assert isinstance(sc[k], float)
-            assert_close(sc[k], arr[k][i], 1e-14, 1e-300, what=f"entry {k} phi={phi!r} m={m!r}")
+            # D_m's closed form (T2 = ([s c/Delta] - F + (2 - m) U2)/m) cancels
+            # ~1/(m phi^4) of its terms, so 1-ulp differences between math.sin and
+            # np.sin are amplified (seen: 5e-12 for m ~ 30, phi ~ 0.1); the other
+            # five entries are evaluated identically.
+            rtol = 1e-10 if k == 5 else 1e-14
+            assert_close(sc[k], arr[k][i], rtol, 1e-300, what=f"entry {k} phi={phi!r} m={m!r}")
 
 
 # ---------------------------------------------------------------------------
@@ -433,8 +438,10 @@ def test_plus_continuity_across_a_equals_p():
         r1, rc = ref_plus(z, a, a)
         assert_close(lo1, hi1, 1e-6, what="I1+ across a=p " + tag)
         assert_close(loc, hic, 1e-6, 1e-12 * r1, what="Ic+ across a=p " + tag)
-        for val, ref, what in ((lo1, r1, "I1 p<a"), (hi1, r1, "I1 p>a"), (loc, rc, "Ic p<a"), (hic, rc, "Ic p>a")):
-            assert_close(val, ref, 1e-8, 1e-12 * r1, what=what + " vs quad(p=a) " + tag)
+        for pp, v1, vc, side in ((below, lo1, loc, "p<a"), (above, hi1, hic, "p>a")):
+            q1, qc = ref_plus(z, a, pp)
+            assert_close(v1, q1, 1e-10, what=f"I1 {side} vs quad " + tag)
+            assert_close(vc, qc, 1e-10, 1e-12 * q1, what=f"Ic {side} vs quad " + tag)
         # exactly on the boundary
         assert_close(i1_plus(z, a, a), r1, 1e-10, what="I1+(p=a) " + tag)
         assert_close(ic_plus(z, a, a), rc, 1e-10, 1e-12 * r1, what="Ic+(p=a) " + tag)
@@ -744,9 +751,22 @@ def ref_half_backbone(F, m, alpha, EI):
     A = 0.5 * alpha
     # the endpoint t = alpha/2 can be nearly singular (D(alpha/2) = m^2/(2EI)):
     # t = A - s^2 smooths it.
+    # For compression with a tiny tip moment the smoothed integrand
+    # 2s/sqrt(m^2/(2EI) + |F| sin(A) s^2 + ...) still has a narrow dip at
+    # s ~ s_c = sqrt(m^2/(2EI) / (|F| sin A)); geometric breakpoints from s_c
+    # make quad see it.
+    S = math.sqrt(A)
+    cuts = [0.0]
+    if F < 0:
+        sc = math.sqrt(m * m / (2 * EI) / (-F * math.sin(A)))
+        while sc < S:
+            cuts.append(sc)
+            sc *= 10.0
+    cuts.append(S)
+
     def mono(w):
-        return qint(lambda s: w(A - s * s) * 2.0 * s / math.sqrt(hb_D(F, m, alpha, EI, A - s * s)),
-                    0.0, math.sqrt(A))
+        g = lambda s: w(A - s * s) * 2.0 * s / math.sqrt(hb_D(F, m, alpha, EI, A - s * s))
+        return sum(qint(g, lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]))
 
     h1, hc = mono(lambda t: 1.0), mono(math.cos)
     if m > 0:
@@ -894,8 +914,16 @@ def test_half_backbone_moment_crossing_zero_compressed():
         for k, kd in ((0, 3), (1, 6)):
             slope = 0.5 * (neg[kd] + pos[kd])
             assert abs((pos[k] - neg[k]) - 2e-7 * slope) <= 1e-6 * abs(2e-7 * slope) + 1e-14 * abs(neg[k]), tag
+        # partials: continuous, and their jump between -1e-7 and +1e-7 is the
+        # m-slope of the partial at m = 0 (FD of the library across m = 0);
+        # a kink at m = 0 (branch switch) would break this.
+        h_m = hb_steps(F, 0.0, alpha, EI)[1]
+        # (Relative closeness of the partials themselves is no criterion: at
+        # alpha = 0.05, dh1/dalpha ~ 1e-3 while d2h1/dalpha dm ~ -5e3.)
         for k in range(2, 8):
-            assert_close(pos[k], neg[k], 1e-5, 1e-9 * max(abs(neg[2]), abs(neg[5])), what=f"partial {k} " + tag)
+            slope = fd(lambda mm: half_backbone(F, mm, alpha, EI)[k], 0.0, h_m)
+            assert_close((pos[k] - neg[k]) / 2e-7, slope, 1e-3, 1e-6 * abs(neg[k]) / h_m,
+                         what=f"m-slope of partial {k} " + tag)
 
 
 def test_half_backbone_form_switch_continuity():
@@ -917,11 +945,15 @@ def test_half_backbone_form_switch_continuity():
                 r1, rc = ref_half_backbone(F, m, alpha, EI)
                 assert_close(got[0], r1, 1e-9, what="h1 " + tag)
                 assert_close(got[1], rc, 1e-9, what="hc " + tag)
-                vals.append(got)
-            lo, hi = vals
+                vals.append((got, m))
+            (lo, m_lo), (hi, m_hi) = vals
             tag = f"F={F} alpha={alpha} across n=0.25"
-            assert_close(lo[0], hi[0], 1e-9, what="h1 " + tag)
-            assert_close(lo[1], hi[1], 1e-9, what="hc " + tag)
+            # the two forms join without a jump: the change across the switch is
+            # the first-order change dh/dm (m_hi - m_lo) (a jump of 1e-13 relative shows)
+            for k, kd, name in ((0, 3, "h1"), (1, 6, "hc")):
+                pred = 0.5 * (lo[kd] + hi[kd]) * (m_hi - m_lo)
+                assert abs((hi[k] - lo[k]) - pred) <= 1e-3 * abs(pred) + 1e-13 * abs(lo[k]), (
+                    f"{name} {tag}: jump {hi[k] - lo[k]!r}, first-order prediction {pred!r}")
             for k in range(2, 8):
                 assert_close(lo[k], hi[k], 1e-6, 1e-9 * max(abs(lo[2]), abs(lo[5])), what=f"partial {k} " + tag)
 

@@ -541,14 +541,15 @@ def test_B_resolution_optimal_on_ode_model(case):
     assert np.all(np.abs(F_lib[kink]) > 0.05 * np.abs(F_lib).max()), F_lib
 
     prob = OdeReducedProblem(alpha, delta, geom, res)
-    rng = np.random.default_rng(abs(hash(name)) % 2**32 if False else 1234 + int(a_deg * 10 + d_deg))
+    rng = np.random.default_rng(1234 + int(a_deg * 10 + d_deg))
     x0 = x_lib * (1.0 + rng.uniform(-0.02, 0.02, 8))
     tiny = np.abs(F_lib) < 1e-3 * np.abs(F_lib).max()  # the mode-1 primary force (0)
     x0[:4][tiny] += 0.01 * np.abs(F_lib).max() * rng.uniform(-1.0, 1.0, int(tiny.sum()))
     opt = minimize(
         prob.objective, x0 / prob.xs, jac=prob.gradient, method="SLSQP",
         constraints=[{"type": "eq", "fun": lambda y: prob.constraints(y)[0], "jac": lambda y: prob.constraints(y)[1]}],
-        options={"ftol": 1e-16, "maxiter": 200},
+        # ftol 1e-12: below it SLSQP only wanders in the ODE noise (constraint residual ~1e-13)
+        options={"ftol": 1e-12, "maxiter": 100},
     )
     x = opt.x * prob.xs
     c_opt, _ = prob.constraints(opt.x)
@@ -559,7 +560,83 @@ def test_B_resolution_optimal_on_ode_model(case):
     e_L = float(np.max(np.abs(lengths - sol.length_m) / sol.length_m))
     print(f"\n[B] {name}: SLSQP {opt.message!r} nit={opt.nit} evaluations={prob.evaluations}, "
           f"|c|={np.abs(c_opt).max():.1e}; rel. diff to library: forces {e_F:.2e}, moments {e_m:.2e}, lengths {e_L:.2e}")
+    assert opt.success, opt.message
     assert np.abs(c_opt).max() < 1e-10
-    assert e_F <= 1e-6
-    assert e_m <= 1e-6
+    # the brief's bound is 1e-6 (SLSQP accuracy); the runs reach ~1e-10, so assert 1e-8
+    assert e_F <= 1e-8
+    assert e_m <= 1e-8
     assert e_L <= 1e-8
+
+
+# ---------------------------------------------------------------------------
+# Test C: Table 1, mode 1 -- the primary is an exact arc, the secondaries are not
+# ---------------------------------------------------------------------------
+
+def test_C_mode1_primary_is_an_arc_secondaries_are_not():
+    geom = SubsegmentGeometry()
+    alpha, delta = math.radians(30.0), math.radians(15.0)
+    sol = solve_subsegment(alpha, delta, geom, mode1())
+    assert sol.f_n[3] < 1e-9
+    ode = ode_backbones(sol)
+    L = geom.length_m
+    variation = []
+    for j, o in enumerate(ode):
+        _, z = sample_backbone(o, 600)
+        kappa = z[:, 3]
+        variation.append(float((kappa.max() - kappa.min()) / abs(kappa.mean())))
+    # primary: constant curvature -alpha / L and the chord of that arc
+    assert variation[3] <= 1e-9
+    _, zp = sample_backbone(ode[3], 600)
+    assert np.abs(zp[:, 3] * L / -alpha - 1.0).max() <= 1e-9
+    assert abs(np.linalg.norm(ode[3]["vec"]) - 2.0 * L / alpha * math.sin(0.5 * alpha)) <= 1e-9 * L
+    print("\n[C] Table 1, mode 1: curvature variation (max - min) / |mean| along s: "
+          + ", ".join(f"{n}: {v:.3e}" for n, v in zip(("1", "2", "3", "p"), variation)))
+    for j in range(3):
+        assert variation[j] > 1e-3, (j, variation[j])
+
+
+# ---------------------------------------------------------------------------
+# Test D: compressed backbones with turning points (m > 0, theta' = 0 inside)
+# ---------------------------------------------------------------------------
+
+def test_D_turning_points():
+    rng = np.random.default_rng(4)
+    geom = SubsegmentGeometry()
+    found = []
+    for k in range(40):
+        alpha = math.radians(rng.uniform(5.0, 45.0))
+        delta = math.radians(rng.uniform(0.0, 360.0))
+        res = mode1() if k % 2 == 0 else mode2(geom)
+        sol = solve_subsegment(alpha, delta, geom, res)
+        turning = (sol.force_signed_n < 0) & (sol.m_nm > 0)
+        if turning.any():
+            found.append((sol, res.name, np.flatnonzero(turning)))
+        if len(found) >= 6:
+            break
+    assert found, "no configuration with a turning backbone found"
+    worst_len = worst_comp = 0.0
+    for sol, name, idx in found:
+        ctx = (f"alpha={sol.alpha_rad!r}, delta={sol.delta_rad!r}, {name}, turning {idx}, "
+               f"F={sol.force_signed_n}, m={sol.m_nm}")
+        ode = ode_backbones(sol)
+        L = sol.geometry.length_m
+        lengths = np.array([o["length"] for o in ode])
+        e_len = float(np.max(np.abs(lengths - sol.length_m) / sol.length_m))
+        e_comp = float(np.abs(compatibility_error([o["vec"] for o in ode], sol.alpha_rad, sol.delta_rad,
+                                                  sol.geometry.pitch_radius_m)).max()) / L
+        assert e_len <= 1e-8, ctx
+        assert e_comp <= 1e-8, ctx
+        worst_len, worst_comp = max(worst_len, e_len), max(worst_comp, e_comp)
+        for j in idx:
+            lo, hi = ode[j]["theta_range"]
+            # theta leaves [-alpha, 0] on both sides: theta' = 0 twice inside the backbone
+            assert hi > 0.0 and lo < -sol.alpha_rad, (ctx, j, lo, hi)
+            assert ode[j]["kappa_base"] > 0.0, ctx
+            # the first crossing would be the wrong base
+            f = sol.f_n[j] * np.array([math.cos(sol.phi_rad[j]), math.sin(sol.phi_rad[j])])
+            wrong = integrate_backbone(f, sol.m_nm[j], sol.alpha_rad, sol.geometry.EI[j], L, crossing="first")
+            assert abs(wrong["length"] - sol.length_m[j]) > 1e-4 * L, ctx
+    print(f"\n[D] {len(found)} configurations with turning backbones "
+          + ", ".join(f"({math.degrees(s.alpha_rad):.1f} deg, {math.degrees(s.delta_rad):.1f} deg, {n}, {list(i)})"
+                      for s, n, i in found)
+          + f"; worst ODE length {worst_len:.2e}, compatibility {worst_comp:.2e}")

@@ -191,15 +191,17 @@ def test_mode2_minimiser_jumps_where_a_force_changes_sign():
     res = mode2(g)
     sol = solve_subsegment(1 * DEG, 15 * DEG, g, res)
     jumps = []
-    for a in np.arange(1.25, 20.0, 0.25):
-        new = solve_subsegment(a * DEG, 15 * DEG, g, res, warm_start=sol)
+    for a in np.arange(1.1, 20.0, 0.1):
+        # plain vector warm start: no secant predictor, so the path itself decides
+        new = solve_subsegment(a * DEG, 15 * DEG, g, res, warm_start=sol.as_vector())
         if np.abs(new.force_signed_n - sol.force_signed_n).max() > 0.5:
-            jumps.append(sol)
+            jumps.append((sol, new))
         sol = new
     assert jumps, "expected at least one jump below 20 deg"
-    for before in jumps:
-        # just before each jump some secondary force is close to zero
-        assert np.abs(before.force_signed_n[:3]).min() < 0.1
+    for before, after in jumps:
+        # each jump carries a secondary force across zero (the kink of |F|)
+        flipped = np.sign(before.force_signed_n[:3]) != np.sign(after.force_signed_n[:3])
+        assert flipped.any(), (before.force_signed_n, after.force_signed_n)
 
 
 def test_cold_solve_below_fold_follows_the_straight_branch():
