@@ -44,31 +44,40 @@ __all__ = [
     "SERIES_PARAMETER",
 ]
 
-#: Below this |m| the m-derivative of D uses its power series (the closed form
-#: has a 1/m cancellation).  Four terms leave a relative error below 1e-5 m^4.
-SERIES_PARAMETER = 1e-3
+#: Where |m| sin^2(phi) is below this, dD/dm = 1/2 int sin^4/Delta^3 is taken by
+#: Gauss-Legendre quadrature (the closed form has a 1/(m phi^2) cancellation).
+SERIES_PARAMETER = 0.05
 
 
-def _sin4_over_delta3_small(phi, m):
-    """T2 = int_0^phi sin^4 (1 - m sin^2)^(-3/2) for |m| < SERIES_PARAMETER (4 series terms)."""
-    s2p, s4p, s6p = np.sin(2 * phi), np.sin(4 * phi), np.sin(6 * phi)
-    S4 = 3 * phi / 8 - s2p / 4 + s4p / 32
-    S6 = 5 * phi / 16 - 15 * s2p / 64 + 3 * s4p / 64 - s6p / 192
-    S8 = 35 * phi / 128 - 7 * s2p / 32 + 7 * s4p / 128 - np.sin(6 * phi) / 96 + np.sin(8 * phi) / 1024
-    S10 = (63 * phi / 256 - 105 * s2p / 512 + 15 * s4p / 256 - 45 * s6p / 3072
-           + 5 * np.sin(8 * phi) / 2048 - np.sin(10 * phi) / 5120)
-    return S4 + 1.5 * m * S6 + 1.875 * m * m * S8 + 2.1875 * m**3 * S10
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(12)
+_GL_X = 0.5 * (_GL_X + 1.0)
+_GL_W = 0.5 * _GL_W
+_GL_PAIRS = tuple(zip(_GL_X.tolist(), _GL_W.tolist()))
+
+
+def _sin4_over_delta3_quad(phi, m):
+    """T2 = int_0^phi sin^4 (1 - m sin^2)^(-3/2) by 12-point Gauss-Legendre.
+
+    Used where |m| sin^2(phi) <= SERIES_PARAMETER: there the integrand is a
+    smooth, nearly polynomial function and the rule is exact to rounding,
+    while the closed form below cancels (relative error ~ eps/(m phi^2)).
+    """
+    phi = np.asarray(phi, dtype=float)
+    s = np.sin(phi[..., None] * _GL_X)
+    s2 = s * s
+    vals = s2 * s2 * (1.0 - np.asarray(m, dtype=float)[..., None] * s2) ** -1.5
+    return phi * (vals @ _GL_W)
 
 
 def _sin4_over_delta3(phi, m, F, U2):
-    """T2 = int sin^4/Delta^3 = ([s c/Delta] - F + (2 - m) U2)/m, series for small |m|."""
+    """T2 = int sin^4/Delta^3 = ([s c/Delta] - F + (2 - m) U2)/m, by quadrature where that cancels."""
     s, c = np.sin(phi), np.cos(phi)
-    small = np.abs(m) < SERIES_PARAMETER
+    small = np.abs(m) * s * s <= SERIES_PARAMETER
     ms = np.where(small, 1.0, m)
     with np.errstate(invalid="ignore", divide="ignore"):
         closed = (s * c / np.sqrt(1.0 - m * s * s) - F + (2.0 - m) * U2) / ms
     if np.any(small):
-        return np.where(small, _sin4_over_delta3_small(phi, m), closed)
+        return np.where(small, _sin4_over_delta3_quad(phi, m), closed)
     return closed
 
 
@@ -98,8 +107,13 @@ def _legendre_scalar_principal(phi: float, m: float):
     s3 = s2 * s / 3.0
     D = s3 * float(_rd(c2, d2, 1.0))
     U2 = s3 * float(_rd(c2, 1.0, d2))
-    if abs(m) < SERIES_PARAMETER:
-        T2 = float(_sin4_over_delta3_small(phi, m))
+    if abs(m) * s2 <= SERIES_PARAMETER:
+        T2 = 0.0
+        for x, w in _GL_PAIRS:
+            sk = _m.sin(phi * x)
+            sk2 = sk * sk
+            T2 += w * sk2 * sk2 / (1.0 - m * sk2) ** 1.5
+        T2 *= phi
     else:
         T2 = (s * c / _m.sqrt(d2) - F + (2.0 - m) * U2) / m
     return F, F - m * D, D, 0.5 * U2, -0.5 * D, 0.5 * T2
@@ -370,8 +384,10 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
         signL = np.where(turn_tip, 1.0, -1.0)
         I1t = sign0 * k1_0 + signL * k1_L + 2.0 * (sb + st) * K1c
         Ict = -(sign0 * kc_0 + signL * kc_L + 2.0 * (sb + st) * Kcc)
-        I1 = np.where(turning, I1t, I1)
-        Ic = np.where(turning, Ict, Ic)
+        # a turning point needs the inflectional elastica f > |a|; otherwise no such backbone
+        impossible = turning & ~(pp > np.abs(aa))
+        I1 = np.where(turning, np.where(impossible, np.nan, I1t), I1)
+        Ic = np.where(turning, np.where(impossible, np.nan, Ict), Ic)
 
     # Eq. (B11), in the form 2/f (sigma_L sqrt(D_L) - sigma_0 sqrt(D_0)) and, for
     # monotone backbones, without its 1/f cancellation.

@@ -28,6 +28,7 @@ independently of the symmetric form; every solution is checked against it.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -157,18 +158,19 @@ class _Context:
         self.r = geom.pitch_radius_m
         self.L = geom.length_m
         self.sF, self.sM = _scales(geom)
-        di = backbone_angles(delta)
+        di = (delta, delta + BETA, delta + 2.0 * BETA)
         self.cd = tuple(math.cos(v) for v in di)
         self.sd = tuple(math.sin(v) for v in di)
         self.ca, self.sa = math.cos(0.5 * alpha), math.sin(0.5 * alpha)
         sF, sM = self.sF, self.sM
         # constant rows of the Jacobian (equilibrium rows are linear in x)
-        J = np.zeros((7, 8))
-        J[0, :4] = 1.0 / sF
-        J[1, :3] = np.array(self.sd) / sF
-        J[2, :3] = -self.r * self.ca * np.array(self.cd) / sM
-        J[2, 4:] = -1.0 / sM
-        self.J0 = J
+        cd, sd, k = self.cd, self.sd, -self.r * self.ca / sM
+        self.J0 = np.array((
+            (1.0 / sF, 1.0 / sF, 1.0 / sF, 1.0 / sF, 0.0, 0.0, 0.0, 0.0),
+            (sd[0] / sF, sd[1] / sF, sd[2] / sF, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (k * cd[0], k * cd[1], k * cd[2], 0.0, -1.0 / sM, -1.0 / sM, -1.0 / sM, -1.0 / sM),
+            (0.0,) * 8, (0.0,) * 8, (0.0,) * 8, (0.0,) * 8,
+        ))
 
     def constraints(self, x, deriv: bool = True):
         F0, F1, F2, F3, m0, m1, m2, m3 = (float(v) for v in x)
@@ -328,7 +330,7 @@ class _Problem:
         gy = np.zeros(8)
         gy[:4] = s * (self.W2 @ e)
         Hy = np.zeros((8, 8))
-        Hy[:4, :4] = self.H2 * np.outer(s, s)
+        Hy[:4, :4] = self.H2 * (s[:, None] * s[None, :])
         return c, J * self.xs, gy, Hy
 
 
@@ -346,7 +348,7 @@ def _null_and_particular(Js, c, n_ref):
     rhs[7, 0] = 1.0
     sol = np.linalg.solve(A, rhs)
     n = sol[:, 0]
-    n = n / np.linalg.norm(n)
+    n = n / math.sqrt(float(n @ n))
     return n, sol[:, 1]
 
 
@@ -528,6 +530,7 @@ def objective_is_smooth(res: Resolution) -> bool:
     return bool(np.all(res.f_user[weighted] == 0.0))
 
 
+@functools.lru_cache(maxsize=64)
 def _force_free_weights(res: Resolution) -> np.ndarray | None:
     """For a resolution that asks one combination w.F of the forces to vanish
     (f_user = 0 and rank(W) = 1, e.g. mode 1: the primary force-free), return w."""

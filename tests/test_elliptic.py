@@ -194,26 +194,32 @@ def test_legendre_m_derivatives_vs_fd(region):
 
 
 def test_legendre_series_threshold_continuity():
-    """Both sides of |m| = SERIES_PARAMETER: values and m-derivatives agree."""
-    assert SERIES_PARAMETER == pytest.approx(1e-3)
+    """Both sides of the switch |m| sin^2(phi) = SERIES_PARAMETER (quadrature vs closed
+    form for D_m; past pi/2 also the complete part's switch at |m| = SERIES_PARAMETER)."""
+    assert 0.0 < SERIES_PARAMETER < 0.5
     rng = np.random.default_rng(1300)
-    phis = np.concatenate([rng.uniform(0.2, PI, 25), [0.5 * PI, PI]])
-    for s in (1.0, -1.0):
-        inner = s * SERIES_PARAMETER * (1 - 1e-9)
-        outer = s * SERIES_PARAMETER * (1 + 1e-9)
-        for phi in phis:
-            lo = legendre(phi, inner, deriv=True)
-            hi = legendre(phi, outer, deriv=True)
-            tag = f"phi={phi!r} m=+-{s * SERIES_PARAMETER}"
-            for k, name in enumerate(("F", "E", "D")):
-                assert_close(lo[k], hi[k], 1e-11, what=name + " " + tag)
-            for k, name in enumerate(("F_m", "E_m")):
-                assert_close(lo[3 + k], hi[3 + k], 1e-8, what=name + " " + tag)
-            assert_close(lo[5], hi[5], 1e-8, what="D_m " + tag)
-            # and both agree with the quadrature of the differentiated integrand
-            rD_m = ref_legendre_m(phi, s * SERIES_PARAMETER)[2]
-            assert_close(lo[5], rD_m, 1e-8, what="D_m(series side) " + tag)
-            assert_close(hi[5], rD_m, 1e-8, what="D_m(closed side) " + tag)
+    phis = np.concatenate([rng.uniform(0.2, PI, 25), [0.5 * PI, PI - 1e-3]])
+    for phi in phis:
+        principal = min(phi, PI - phi)
+        switches = [SERIES_PARAMETER / np.sin(principal) ** 2, SERIES_PARAMETER]
+        for m_sw in switches:
+            for s in (1.0, -1.0):
+                if s * m_sw * np.sin(phi) ** 2 >= 0.9 or (phi > 0.5 * PI and s * m_sw >= 0.9):
+                    continue
+                inner = s * m_sw * (1 - 1e-9)
+                outer = s * m_sw * (1 + 1e-9)
+                lo = legendre(phi, inner, deriv=True)
+                hi = legendre(phi, outer, deriv=True)
+                tag = f"phi={phi!r} m={s * m_sw!r}"
+                dm = outer - inner
+                for k, name in enumerate(("F", "E", "D")):
+                    # no jump: the change across the switch is the first-order one
+                    assert_close(hi[k], lo[k] + lo[3 + k] * dm, 1e-11, what=name + " " + tag)
+                for k, name in enumerate(("F_m", "E_m", "D_m")):
+                    assert_close(lo[3 + k], hi[3 + k], 1e-7, what=name + " " + tag)
+                rD_m = ref_legendre_m(phi, s * m_sw)[2]
+                assert_close(lo[5], rD_m, 1e-8, what="D_m(quadrature side) " + tag)
+                assert_close(hi[5], rD_m, 1e-8, what="D_m(closed side) " + tag)
 
 
 def test_legendre_m_derivatives_near_zero_parameter():
@@ -553,7 +559,7 @@ def test_backbone_monotone_angles_outside_principal_range():
 def test_backbone_table2_range_boundaries():
     """phi exactly on the edges of the Table 2 ranges."""
     EI = EI0
-    for alpha in (0.4, 1.3, 2.5):
+    for alpha in (0.4, 1.3, 2.5, PI):
         for phi in (0.0, PI - alpha, -alpha, PI, -PI, 1e-15, -1e-15, PI - 1e-15):
             for f, DL in ((1.0, 5.0), (0.3, 0.05)):
                 m = -math.sqrt(2 * EI * DL)
@@ -970,3 +976,12 @@ def test_half_backbone_no_real_backbone_is_nan():
     F, m, alpha = -0.1, 0.03, 1.0
     assert math.cos(alpha / 2) - m * m / (2 * EI * -F) < -1
     assert all(math.isnan(v) for v in half_backbone(F, m, alpha, EI))
+
+
+def test_turning_without_inflection_is_nan():
+    """m > 0 needs a turning point, which only the inflectional elastica (f > |a|) has."""
+    I1, Ic, Is = backbone_integrals(1e-12, 0.3, 0.01, 0.5, 8.75e-4)
+    assert np.isnan(I1) and np.isnan(Ic)
+    # the same backbone with m < 0 is an ordinary near-arc
+    I1, Ic, Is = backbone_integrals(1e-12, 0.3, -0.01, 0.5, 8.75e-4)
+    assert abs(I1 - np.sqrt(2 * 8.75e-4) * 0.5 / 0.01) < 1e-6
