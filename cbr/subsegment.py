@@ -300,7 +300,35 @@ def circular_guess(alpha, delta, geom: SubsegmentGeometry, res: Resolution) -> n
     av = np.abs(v)
     den = av @ W @ av
     c = max(0.0, float(av @ W @ fu) / den) if den > 0 else 0.0
+    # a tension above m^2 / (4 EI sin^2(alpha/4)) has no real backbone (Q <= 0): stay at half of it
+    u2 = math.sin(0.25 * alpha) ** 2
+    c_max = float(np.min(m[:3] ** 2 / (4.0 * EI[:3] * u2))) if u2 > 0 else c
+    c = min(c, 0.5 * c_max)
     return np.concatenate([c * v, m])
+
+
+def _cold(alpha, delta, geom, res, max_iter=_MAX_ITER):
+    """Solve from the circular model, with two fallbacks.
+
+    1. the circular guess (forces from the straight-configuration minimiser);
+    2. the same arcs with zero forces;
+    3. a homotopy through mode 1 (primary force-free), whose solution warm-starts ``res``.
+    """
+    tries = [lambda: _newton_kkt(circular_guess(alpha, delta, geom, res), alpha, delta, geom, res, max_iter)]
+    zero = circular_guess(alpha, delta, geom, mode1())
+    tries.append(lambda: _newton_kkt(zero, alpha, delta, geom, res, max_iter))
+    if res != mode1():
+        def via_mode1():
+            x1, _, _, _ = _newton_kkt(zero, alpha, delta, geom, mode1(), max_iter)
+            return _newton_kkt(x1, alpha, delta, geom, res, max_iter)
+        tries.append(via_mode1)
+    err = None
+    for attempt in tries:
+        try:
+            return attempt()
+        except ConvergenceError as exc:
+            err = exc
+    raise err
 
 
 class _Problem:
@@ -514,7 +542,7 @@ def solve_subsegment(
                 a_fold = _locate_fold(x0, a_ws, alpha, delta, geom, res, curv0)
                 raise FoldError(a_fold, alpha, r, it)
     if alpha <= CONTINUATION_ABOVE_RAD:
-        x, it, r, curv = _newton_kkt(circular_guess(alpha, delta, geom, res), alpha, delta, geom, res)
+        x, it, r, curv = _cold(alpha, delta, geom, res)
         if _on_branch(x, res):
             return _build_solution(x, alpha, delta, geom, it, r, curv, res)
     return _continuation(alpha, delta, geom, res)
@@ -578,7 +606,7 @@ def _locate_fold(x_good, a_good, a_bad, delta, geom, res, curv):
 def _continuation(alpha, delta, geom, res) -> SubsegmentSolution:
     smooth = objective_is_smooth(res)
     a_cur = min(CONTINUATION_ABOVE_RAD, 0.25 * alpha)
-    x, it_total, r, curv = _newton_kkt(circular_guess(a_cur, delta, geom, res), a_cur, delta, geom, res)
+    x, it_total, r, curv = _cold(a_cur, delta, geom, res)
     step = _CONTINUATION_STEP_RAD
     x_prev, a_prev = None, None
     while a_cur < alpha:

@@ -298,7 +298,7 @@ def random_resolution(rng, geom, k):
     return Resolution.diagonal(tuple(f_user), tuple(weights))
 
 
-N_DRAWS = 30
+N_DRAWS = 40
 
 
 @pytest.fixture(scope="module")
@@ -325,17 +325,51 @@ def _ctx(rec):
             f"{rec['res']!r})")
 
 
+def _ode_check(sol):
+    """Max relative ODE length error and compatibility error / L of a library solution."""
+    ode = ode_backbones(sol)
+    L = sol.geometry.length_m
+    lengths = np.array([o["length"] for o in ode])
+    e_len = float(np.max(np.abs(lengths - sol.length_m) / sol.length_m))
+    e_comp = float(np.abs(compatibility_error([o["vec"] for o in ode], sol.alpha_rad, sol.delta_rad,
+                                              sol.geometry.pitch_radius_m)).max()) / L
+    return e_len, e_comp
+
+
 def test_A_solved_fraction(draws_A):
-    """At least 80 % of the draws solve; only FoldError (end of the branch) is an accepted failure."""
+    """At least 80 % of the draws solve; only FoldError (end of the branch) is an accepted failure.
+
+    For every other failure, the draw is retried by warm-starting the same
+    resolution from the mode-1 solution; when that converges (and passes the
+    ODE check), the cold solve missed an existing solution -- reported in the
+    failure message.
+    """
     solved = sum(r["sol"] is not None for r in draws_A)
     folds = [r for r in draws_A if isinstance(r["error"], FoldError)]
     others = [r for r in draws_A if r["error"] is not None and not isinstance(r["error"], FoldError)]
-    print(f"\n[A] solved {solved}/{N_DRAWS}, FoldError {len(folds)}, other errors {len(others)}")
+    missed = []
+    lines = []
     for r in others:
-        print(f"    draw {r['k']}: {r['res'].name}, alpha = {math.degrees(r['alpha']):.3f} deg: "
-              f"{type(r['error']).__name__}: {r['error']}")
+        note = "no solution found by a mode-1 warm start either"
+        try:
+            s1 = solve_subsegment(r["alpha"], r["delta"], r["geom"], mode1())
+            s = solve_subsegment(r["alpha"], r["delta"], r["geom"], r["res"], warm_start=s1)
+            e_len, e_comp = _ode_check(s)
+            if e_len <= 1e-8 and e_comp <= 1e-8 and np.abs(s.full_residual).max() <= 1e-10:
+                missed.append(r)
+                note = (f"but warm-started from the mode-1 solution it converges: F = {np.round(s.force_signed_n, 4)}, "
+                        f"ODE length err {e_len:.1e}, compatibility {e_comp:.1e}")
+        except (CbrError, NoBaseCrossing):
+            pass
+        lines.append(f"draw {r['k']}: {r['res'].name}, alpha = {math.degrees(r['alpha']):.3f} deg: "
+                     f"{type(r['error']).__name__}: {r['error']}; {note}")
+    print(f"\n[A] solved {solved}/{N_DRAWS}, FoldError {len(folds)}, other errors {len(others)} "
+          f"({len(missed)} of them have a solution the cold start misses)")
+    for line in lines:
+        print("    " + line)
     assert solved >= 0.8 * N_DRAWS, (
-        f"only {solved}/{N_DRAWS} draws solved ({len(folds)} FoldError, {len(others)} other errors); first other: "
+        f"only {solved}/{N_DRAWS} draws solved ({len(folds)} FoldError, {len(others)} other errors, "
+        f"{len(missed)} of which have a solution reachable by a warm start from mode 1); first: "
         + (_ctx(others[0]) + f" -> {others[0]['error']!r}" if others else "none"))
 
 
@@ -610,7 +644,7 @@ def test_D_turning_points():
         sol = solve_subsegment(alpha, delta, geom, res)
         turning = (sol.force_signed_n < 0) & (sol.m_nm > 0)
         if turning.any():
-            found.append((sol, res.name, np.flatnonzero(turning)))
+            found.append((sol, res.name, [int(j) for j in np.flatnonzero(turning)]))
         if len(found) >= 6:
             break
     assert found, "no configuration with a turning backbone found"
@@ -637,6 +671,6 @@ def test_D_turning_points():
             wrong = integrate_backbone(f, sol.m_nm[j], sol.alpha_rad, sol.geometry.EI[j], L, crossing="first")
             assert abs(wrong["length"] - sol.length_m[j]) > 1e-4 * L, ctx
     print(f"\n[D] {len(found)} configurations with turning backbones "
-          + ", ".join(f"({math.degrees(s.alpha_rad):.1f} deg, {math.degrees(s.delta_rad):.1f} deg, {n}, {list(i)})"
+          + ", ".join(f"({math.degrees(s.alpha_rad):.1f} deg, {math.degrees(s.delta_rad):.1f} deg, {n}, backbones {i})"
                       for s, n, i in found)
           + f"; worst ODE length {worst_len:.2e}, compatibility {worst_comp:.2e}")
