@@ -301,7 +301,7 @@ def _wrap(angle):
     return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
 
 
-def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
+def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False, deriv: bool = False):
     """I1, Ic, Is of Eqs. (B4), (B9), (B10) for one backbone (arrays broadcast).
 
     Parameters
@@ -314,94 +314,144 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
     turn_base, turn_tip : the backbone's tangent angle reverses (theta' = 0)
         between the base (tip) and the rest of the backbone.  Only possible
         in the inflectional case f > |a|.  ``turn_tip`` is implied by m > 0.
+    deriv : also return the analytic partials (App. C).
 
-    Returns ``(I1, Ic, Is)`` in 1/sqrt(N): the backbone length is
-    ``sqrt(EI/2) I1`` and, with Eqs. (16)-(17), its chord follows.
+    Returns ``(I1, Ic, Is)`` in 1/sqrt(N) (the backbone length is
+    ``sqrt(EI/2) I1``; with Eqs. (16)-(17) its chord follows) or, with
+    ``deriv``, ``(I1, Ic, Is, dI1, dIc, dIs)`` where each ``d*`` has a last
+    axis of 4: partials with respect to (f, phi, m, alpha).
 
     The four phi ranges of Table 2 are used for monotone backbones; f = 0 uses
     Eqs. (13)-(15); backbones with turning points are split at the turning
     angle, each piece again a Table 2 primitive (complete at the turning point).
+    NaN where no such backbone exists.
     """
     f, phi, m, alpha, EI = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (f, phi, m, alpha, EI)))
     turn_tip = np.asarray(turn_tip, bool) | (m > 0)
     turn_base = np.broadcast_to(np.asarray(turn_base, bool), f.shape)
     phi = _wrap(phi)
-    a = m * m / (2.0 * EI) + f * np.cos(alpha + phi)
+    sap, cap = np.sin(alpha + phi), np.cos(alpha + phi)
+    a = m * m / (2.0 * EI) + f * cap
     D0 = a - f * np.cos(phi)
     DL = m * m / (2.0 * EI)
     zero = f == 0.0
-    fs = np.where(zero, 1.0, f)
+    # partials of a with respect to (f, phi, m, alpha)
+    a_q = (cap, -f * sap, m / EI, -f * sap)
+    shape = f.shape
+    I1 = np.full(shape, np.nan)
+    Ic = np.full(shape, np.nan)
+    dI1 = np.full(shape + (4,), np.nan)
+    dIc = np.full(shape + (4,), np.nan)
 
-    # Table 2, case by case (monotone backbones)
-    c1 = (phi > 0) & (alpha + phi <= np.pi)
-    c2 = (phi > 0) & (alpha + phi > np.pi)
-    c3 = (phi <= 0) & (alpha + phi > 0)
-    c4 = (phi <= 0) & (alpha + phi <= 0)
-    I1 = np.full(f.shape, np.nan)
-    Ic = np.full(f.shape, np.nan)
-    for case, args in (
-        (c1, ((np.pi - phi, 1.0), (np.pi - alpha - phi, -1.0))),
-        (c2, ((alpha + phi - np.pi, 1.0), (np.pi - phi, 1.0))),
-        (c4, ((alpha + phi + np.pi, 1.0), (np.pi + phi, -1.0))),
-    ):
-        if not np.any(case):
-            continue
-        ((z1, s1), (z2, s2)) = args
-        aa, pp = np.where(case, a, 2.0), np.where(case, fs, 1.0)
-        z1 = np.where(case, z1, 0.0)
-        z2 = np.where(case, z2, 0.0)
-        # I1 = s1*I1+(z1) + s2*I1+(z2); Ic has the opposite sign (cos(pi - t) = -cos t)
-        I1 = np.where(case, s1 * i1_plus(z1, aa, pp) + s2 * i1_plus(z2, aa, pp), I1)
-        Ic = np.where(case, -(s1 * ic_plus(z1, aa, pp) + s2 * ic_plus(z2, aa, pp)), Ic)
+    def accumulate(case, terms, prim1, primc, sign_c, p):
+        """Sum s_k prim(z_k, a, p) with z_k = z0 + zphi*phi + zalpha*alpha, into I1, Ic (and partials)."""
+        nonlocal I1, Ic, dI1, dIc
+        aa, pp = np.where(case, a, 2.0), np.where(case, p, 1.0)
+        v1 = np.zeros(shape)
+        vc = np.zeros(shape)
+        d1 = np.zeros(shape + (4,))
+        dc = np.zeros(shape + (4,))
+        for z, s_k, z_phi, z_alpha in terms:
+            z = np.where(case, z, 0.0)
+            if deriv:
+                g1, (g1z, g1a, g1p) = prim1(z, aa, pp, deriv=True)
+                gc, (gcz, gca, gcp) = primc(z, aa, pp, deriv=True)
+                z_q = (0.0, z_phi, 0.0, z_alpha)
+                p_q = (1.0, 0.0, 0.0, 0.0)
+                for q in range(4):
+                    d1[..., q] += s_k * (g1z * z_q[q] + g1a * a_q[q] + g1p * p_q[q])
+                    dc[..., q] += s_k * (gcz * z_q[q] + gca * a_q[q] + gcp * p_q[q])
+            else:
+                g1, gc = prim1(z, aa, pp), primc(z, aa, pp)
+            v1 = v1 + s_k * g1
+            vc = vc + s_k * gc
+        I1 = np.where(case, v1, I1)
+        Ic = np.where(case, sign_c * vc, Ic)
+        if deriv:
+            dI1 = np.where(case[..., None], d1, dI1)
+            dIc = np.where(case[..., None], sign_c * dc, dIc)
+
+    # Table 2, case by case (monotone backbones); the "+" rows have Ic with the
+    # opposite sign since cos(pi - t) = -cos t.  Terms: (z, sign, dz/dphi, dz/dalpha).
+    mono = ~(turn_tip | turn_base) | zero  # a pure moment has no turning point (Eqs. 13-15 use |m|)
+    c1 = mono & (phi > 0) & (alpha + phi <= np.pi)
+    c2 = mono & (phi > 0) & (alpha + phi > np.pi)
+    c3 = mono & (phi <= 0) & (alpha + phi > 0)
+    c4 = mono & (phi <= 0) & (alpha + phi <= 0)
+    if np.any(c1):
+        accumulate(c1, ((np.pi - phi, 1.0, -1.0, 0.0), (np.pi - alpha - phi, -1.0, -1.0, -1.0)), i1_plus, ic_plus, -1.0, f)
+    if np.any(c2):
+        accumulate(c2, ((alpha + phi - np.pi, 1.0, 1.0, 1.0), (np.pi - phi, 1.0, -1.0, 0.0)), i1_plus, ic_plus, -1.0, f)
+    if np.any(c4):
+        accumulate(c4, ((alpha + phi + np.pi, 1.0, 1.0, 1.0), (np.pi + phi, -1.0, 1.0, 0.0)), i1_plus, ic_plus, -1.0, f)
     if np.any(c3):
-        aa, pp = np.where(c3, a, 2.0), np.where(c3, fs, 1.0)
-        z1, z2 = np.where(c3, alpha + phi, 0.0), np.where(c3, -phi, 0.0)
-        I1 = np.where(c3, i1_minus(z1, aa, pp) + i1_minus(z2, aa, pp), I1)
-        Ic = np.where(c3, ic_minus(z1, aa, pp) + ic_minus(z2, aa, pp), Ic)
+        accumulate(c3, ((alpha + phi, 1.0, 1.0, 1.0), (-phi, 1.0, -1.0, 0.0)), i1_minus, ic_minus, 1.0, f)
 
     # Turning points: in t = pi - theta the band a + f cos t >= 0 is |t| <= t_max.
     turning = (turn_tip | turn_base) & ~zero
     if np.any(turning):
+        fs = np.where(turning, f, 1.0)
+        aa = np.where(turning, a, -2.0)
         t0 = _wrap(np.pi - phi)
         tL = t0 - alpha
-        aa, pp = np.where(turning, a, -2.0), np.where(turning, fs, 1.0)
-        # complete integrals at the turning angle, directly (an amplitude computed
-        # as arcsin(~1) would lose half the digits)
-        mp = (aa + pp) / (2.0 * pp)
-        Kc, Ec, _ = legendre(np.full_like(mp, 0.5 * np.pi), np.where(mp < 1.0, mp, 0.0))
-        pre = np.sqrt(2.0 / pp)
-        K1c, Kcc = pre * Kc, pre * (2.0 * Ec - Kc)
-
-        def odd(fun, t):
-            return np.sign(t) * fun(np.abs(t), aa, pp)
-
-        k1_0, k1_L = odd(i1_plus, t0), odd(i1_plus, tL)
-        kc_0, kc_L = odd(ic_plus, t0), odd(ic_plus, tL)
-        # path lengths in t: base (t0) -> [+tmax] -> ... -> [-tmax] -> tip (tL)
         sb = np.where(turn_base, 1.0, 0.0)
         st = np.where(turn_tip, 1.0, 0.0)
         sign0 = np.where(turn_base, -1.0, 1.0)
         signL = np.where(turn_tip, 1.0, -1.0)
-        I1t = sign0 * k1_0 + signL * k1_L + 2.0 * (sb + st) * K1c
-        Ict = -(sign0 * kc_0 + signL * kc_L + 2.0 * (sb + st) * Kcc)
+        # the two end pieces: sign0 K(t0) + signL K(tL), K the odd extension of I1+ / Ic+
+        ends = ((t0, sign0, -1.0, 0.0), (tL, signL, -1.0, -1.0))
+        accumulate(turning, _signed_terms(ends), i1_plus, ic_plus, -1.0, fs)
+        # complete integrals at the turning angle, directly (an amplitude computed
+        # as arcsin(~1) would lose half the digits)
+        mp = (aa + fs) / (2.0 * fs)
+        mpv = np.where((mp < 1.0) & turning, mp, 0.0)
+        Kc, Ec, _, K_m, E_m, _ = legendre(np.full_like(mp, 0.5 * np.pi), mpv, deriv=True)
+        pre = np.sqrt(2.0 / fs)
+        n_c = 2.0 * (sb + st)
+        K1c, Kcc = pre * Kc, pre * (2.0 * Ec - Kc)
+        I1 = np.where(turning, I1 + n_c * K1c, I1)
+        Ic = np.where(turning, Ic - n_c * Kcc, Ic)
+        if deriv:
+            mp_a, mp_p = 1.0 / (2.0 * fs), -aa / (2.0 * fs * fs)
+            K1c_a, Kcc_a = pre * K_m * mp_a, pre * (2.0 * E_m - K_m) * mp_a
+            K1c_p = -0.5 * K1c / fs + pre * K_m * mp_p
+            Kcc_p = -0.5 * Kcc / fs + pre * (2.0 * E_m - K_m) * mp_p
+            p_q = (1.0, 0.0, 0.0, 0.0)
+            for q in range(4):
+                dI1[..., q] = np.where(turning, dI1[..., q] + n_c * (K1c_a * a_q[q] + K1c_p * p_q[q]), dI1[..., q])
+                dIc[..., q] = np.where(turning, dIc[..., q] - n_c * (Kcc_a * a_q[q] + Kcc_p * p_q[q]), dIc[..., q])
         # a turning point needs the inflectional elastica f > |a|; otherwise no such backbone
-        impossible = turning & ~(pp > np.abs(aa))
-        I1 = np.where(turning, np.where(impossible, np.nan, I1t), I1)
-        Ic = np.where(turning, np.where(impossible, np.nan, Ict), Ic)
+        impossible = turning & ~(fs > np.abs(aa))
+        I1 = np.where(impossible, np.nan, I1)
+        Ic = np.where(impossible, np.nan, Ic)
 
     # Eq. (B11), in the form 2/f (sigma_L sqrt(D_L) - sigma_0 sqrt(D_0)) and, for
     # monotone backbones, without its 1/f cancellation.
     sq0 = np.sqrt(np.maximum(D0, 0.0))
     sqL = np.sqrt(DL)
-    mono = ~(turn_tip | turn_base)
+    sig0 = np.where(turn_base, -1.0, 1.0)
+    sigL = np.where(turn_tip, -1.0, 1.0)
+    num = 2.0 * (np.cos(phi) - cap)
     with np.errstate(divide="ignore", invalid="ignore"):
-        Is_mono = 2.0 * (np.cos(phi) - np.cos(alpha + phi)) / (sqL + sq0)
-        sig0 = np.where(turn_base, -1.0, 1.0)
-        sigL = np.where(turn_tip, -1.0, 1.0)
+        S = sqL + sq0
+        Is_mono = num / S
+        fs = np.where(zero, 1.0, f)
         Is_turn = 2.0 / fs * (sigL * sqL - sig0 * sq0)
-    Is = np.where(mono, Is_mono, Is_turn)
+        Is = np.where(mono, Is_mono, Is_turn)
+        if deriv:
+            # partials of D0, DL, num with respect to (f, phi, m, alpha)
+            D0_q = (cap - np.cos(phi), f * (np.sin(phi) - sap), m / EI, -f * sap)
+            DL_q = (0.0, 0.0, m / EI, 0.0)
+            num_q = (0.0, 2.0 * (sap - np.sin(phi)), 0.0, 2.0 * sap)
+            dIs = np.empty(shape + (4,))
+            for q in range(4):
+                dsq0 = D0_q[q] / (2.0 * sq0)
+                dsqL = DL_q[q] / (2.0 * sqL)
+                d_mono = num_q[q] / S - num * (dsqL + dsq0) / (S * S)
+                d_turn = 2.0 / fs * (sigL * dsqL - sig0 * dsq0) - (Is_turn / fs if q == 0 else 0.0)
+                dIs[..., q] = np.where(mono, d_mono, d_turn)
 
-    # f = 0: Eqs. (13)-(15) (pure moment, circular arc)
+    # f = 0: Eqs. (13)-(15) (pure moment, circular arc); the partials above hold there too
     if np.any(zero):
         am = np.sqrt(2.0 * EI) / np.abs(np.where(zero, m, 1.0))
         I1 = np.where(zero, am * alpha, I1)
@@ -410,7 +460,28 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False):
         ints = am * (np.cos(alpha) - 1.0)
         Ic = np.where(zero, np.cos(phi) * intc + np.sin(phi) * ints, Ic)
         Is = np.where(zero, np.sin(phi) * intc - np.cos(phi) * ints, Is)
+    # the integrand must be real at the base: D(phi) = a - f cos(phi) >= 0
+    bad = D0 < -1e-14 * (np.abs(a) + f)
+    if np.any(bad):
+        I1, Ic, Is = (np.where(bad, np.nan, v) for v in (I1, Ic, Is))
+        if deriv:
+            dI1, dIc, dIs = (np.where(bad[..., None], np.nan, v) for v in (dI1, dIc, dIs))
+    if deriv:
+        return I1, Ic, Is, dI1, dIc, dIs
     return I1, Ic, Is
+
+
+def _signed_terms(ends):
+    """Terms (|t|, s, dz/dphi, dz/dalpha) for sum_k sg_k K(t_k), K odd: K(t) = sign(t) G(|t|).
+
+    With z = |t|, dz/dq = sign(t) dt/dq, and the sign(t) in front of G cancels it
+    in the chain rule, so s = sg sign(t) and dz/dq = sign(t) dt/dq.
+    """
+    out = []
+    for t, sg, t_phi, t_alpha in ends:
+        st = np.sign(t)
+        out.append((np.abs(t), sg * st, st * t_phi, st * t_alpha))
+    return tuple(out)
 
 
 def int_cs(Ic, Is, phi):

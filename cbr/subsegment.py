@@ -239,32 +239,78 @@ def reduced_constraints(x, alpha, delta, geom: SubsegmentGeometry, deriv: bool =
 # The paper's full constraint vector, for verification
 # ---------------------------------------------------------------------------
 
-def full_constraints(f, phi, m, alpha, delta, geom: SubsegmentGeometry, f_ext=(0.0, 0.0), m_ext=0.0, turn_base=None):
+def full_constraints(f, phi, m, alpha, delta, geom: SubsegmentGeometry, f_ext=(0.0, 0.0), m_ext=0.0,
+                     turn_base=None, jacobian: bool = False):
     """Eq. (1) (6 rows), Eq. (12) (6 rows) and Eq. (24) (1 row) in SI units.
 
-    ``f``, ``phi``, ``m``: (4,) in backbone order 1, 2, 3, p.  ``turn_base``
-    (4,) bool marks backbones whose tangent reverses near the base (defaults to
-    the symmetric rule: the same as at the tip, m > 0).  Rows: force x, y, z;
-    moment about G_p x, y, z; compatibility x, y for backbones 1, 2, 3; primary length.
+    ``f``, ``phi``, ``m``: (4,) in backbone order 1, 2, 3, p (the paper's 12
+    unknowns x_a).  ``turn_base`` (4,) bool marks backbones whose tangent
+    reverses near the base (defaults to the symmetric rule: the same as at the
+    tip, m > 0).  Rows: force x, y, z; moment about G_p x, y, z; compatibility
+    x, y for backbones 1, 2, 3; primary length.
+
+    With ``jacobian`` also returns the analytic (13, 13) Jacobian with respect
+    to (f_1..f_p, phi_1..phi_p, m_1..m_p, alpha), from the partials of the
+    Table 2 integrals (App. C, Eqs. C5-C9).
     """
     f, phi, m = (np.asarray(v, dtype=float) for v in (f, phi, m))
     EI = geom.EI
     r = geom.pitch_radius_m
     if turn_base is None:
         turn_base = m > 0
-    I1, Ic, Is = backbone_integrals(f, phi, m, alpha, EI, turn_base=turn_base)
+    res = backbone_integrals(f, phi, m, alpha, EI, turn_base=turn_base, deriv=jacobian)
+    I1, Ic, Is = res[:3]
     intc, ints = int_cs(Ic, Is, phi)
     k = np.sqrt(EI / 2.0)
     di = backbone_angles(delta)
-    fv = np.stack([f * np.cos(phi), f * np.sin(phi), np.zeros(4)], axis=1)  # (4, 3)
-    GpGi = -r * np.stack([np.sin(alpha) * np.cos(di), np.cos(alpha) * np.cos(di), np.sin(di)], axis=1)
+    cph, sph = np.cos(phi), np.sin(phi)
+    fv = np.stack([f * cph, f * sph, np.zeros(4)], axis=1)  # (4, 3)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cdi, sdi = np.cos(di), np.sin(di)
+    GpGi = -r * np.stack([sa * cdi, ca * cdi, sdi], axis=1)
     force = -fv.sum(0) + np.array([f_ext[0], f_ext[1], 0.0])
     moment = np.array([0.0, 0.0, -m.sum() + m_ext]) + np.cross(GpGi, -fv[:3]).sum(0)
     comp = np.empty(6)
-    comp[0::2] = k[3] * intc[3] - k[:3] * intc[:3] - r * np.sin(alpha) * np.cos(di)
-    comp[1::2] = k[3] * ints[3] - k[:3] * ints[:3] - r * np.cos(di) * (np.cos(alpha) - 1.0)
+    comp[0::2] = k[3] * intc[3] - k[:3] * intc[:3] - r * sa * cdi
+    comp[1::2] = k[3] * ints[3] - k[:3] * ints[:3] - r * cdi * (ca - 1.0)
     length = k[3] * I1[3] - geom.length_m
-    return np.concatenate([force, moment, comp, [length]])
+    c = np.concatenate([force, moment, comp, [length]])
+    if not jacobian:
+        return c
+    dI1, dIc, dIs = res[3:]
+    # Eqs. (C5)-(C9): partials of Int_c, Int_s; columns (f, phi, m, alpha) per backbone
+    dintc = cph[:, None] * dIc + sph[:, None] * dIs
+    dints = sph[:, None] * dIc - cph[:, None] * dIs
+    dintc[:, 1] += -sph * Ic + cph * Is
+    dints[:, 1] += cph * Ic + sph * Is
+    J = np.zeros((13, 13))
+    F, P, M, A = 0, 4, 8, 12  # column offsets
+    for j in range(4):
+        J[0, F + j], J[0, P + j] = -cph[j], f[j] * sph[j]
+        J[1, F + j], J[1, P + j] = -sph[j], -f[j] * cph[j]
+        J[5, M + j] = -1.0
+    gx, gy, gz = GpGi[:, 0], GpGi[:, 1], GpGi[:, 2]
+    for i in range(3):
+        # moment rows: Mx = sum gz f sin(phi), My = -sum gz f cos(phi),
+        # Mz = -sum m + sum f (gy cos(phi) - gx sin(phi))
+        J[3, F + i], J[3, P + i] = gz[i] * sph[i], gz[i] * f[i] * cph[i]
+        J[4, F + i], J[4, P + i] = -gz[i] * cph[i], gz[i] * f[i] * sph[i]
+        J[5, F + i] = gy[i] * cph[i] - gx[i] * sph[i]
+        J[5, P + i] = -f[i] * (gy[i] * sph[i] + gx[i] * cph[i])
+    gx_a, gy_a = -r * ca * cdi, r * sa * cdi
+    J[5, A] = np.sum(f[:3] * (gy_a * cph[:3] - gx_a * sph[:3]))
+    for i in range(3):
+        for q, off in enumerate((F, P, M)):
+            J[6 + 2 * i, off + 3] = k[3] * dintc[3, q]
+            J[7 + 2 * i, off + 3] = k[3] * dints[3, q]
+            J[6 + 2 * i, off + i] = -k[i] * dintc[i, q]
+            J[7 + 2 * i, off + i] = -k[i] * dints[i, q]
+        J[6 + 2 * i, A] = k[3] * dintc[3, 3] - k[i] * dintc[i, 3] - r * ca * cdi[i]
+        J[7 + 2 * i, A] = k[3] * dints[3, 3] - k[i] * dints[i, 3] + r * cdi[i] * sa
+    for q, off in enumerate((F, P, M)):
+        J[12, off + 3] = k[3] * dI1[3, q]
+    J[12, A] = k[3] * dI1[3, 3]
+    return c, J
 
 
 # ---------------------------------------------------------------------------

@@ -84,29 +84,47 @@ def test_full_constraints_hold_at_solution(mode):
         assert abs(full[3]) <= 1e-12 and abs(full[4]) <= 1e-12
 
 
+@pytest.mark.parametrize("a_deg, d_deg, mode", [(30, 15, "2"), (45, 100, "2"), (25, 200, "1"), (60, 300, "2")])
+def test_full_jacobian_matches_finite_differences(a_deg, d_deg, mode):
+    g = SubsegmentGeometry()
+    res = mode1() if mode == "1" else mode2(g)
+    sol = solve_subsegment(a_deg * DEG, d_deg * DEG, g, res)
+    f = np.where(sol.f_n < 1e-6, 0.3, sol.f_n)  # keep phi meaningful for FD
+    x0 = np.concatenate([f, sol.phi_rad, sol.m_nm, [sol.alpha_rad]])
+    tb = sol.m_nm > 0
+
+    def fun(x):
+        return full_constraints(x[:4], x[4:8], x[8:12], x[12], sol.delta_rad, g, turn_base=tb)
+
+    _, J = full_constraints(x0[:4], x0[4:8], x0[8:12], x0[12], sol.delta_rad, g, turn_base=tb, jacobian=True)
+    for k in range(13):
+        # Richardson-extrapolated central differences (backbones near a turning
+        # point make the plain difference's truncation error visible)
+        h = 2e-6 * max(abs(x0[k]), 1e-2)
+        e = np.zeros(13)
+        e[k] = h
+        d1 = (fun(x0 + e) - fun(x0 - e)) / (2 * h)
+        d2 = (fun(x0 + e / 2) - fun(x0 - e / 2)) / h
+        fd = (4 * d2 - d1) / 3
+        col_scale = max(np.abs(J[:, k]).max(), np.abs(fd).max(), 1e-12)
+        assert np.allclose(J[:, k], fd, rtol=1e-6, atol=1e-7 * col_scale), (k, J[:, k], fd)
+
+
 def test_full_jacobian_rank_deficient_by_one():
     """12 non-trivial rows of Eqs. (1), (12), (24) in the 12 paper unknowns: rank 11."""
     g = SubsegmentGeometry()
     sol = solve_subsegment(30 * DEG, 15 * DEG, g, mode2(g))
-    alpha, delta = sol.alpha_rad, sol.delta_rad
     rows = [0, 1, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]  # drop the identically zero force-z row
-
-    def fun(x):
-        return full_constraints(x[:4], x[4:8], x[8:], alpha, delta, g)[rows]
-
-    x0 = np.concatenate([sol.f_n, sol.phi_rad, sol.m_nm])
+    _, J = full_constraints(sol.f_n, sol.phi_rad, sol.m_nm, sol.alpha_rad, sol.delta_rad, g, jacobian=True)
+    J = J[rows, :12]
     scale = np.concatenate([np.full(4, 1.0), np.full(4, 1.0), np.full(4, 1e-2)])
-    J = np.empty((12, 12))
-    for k in range(12):
-        h = 1e-6 * scale[k]
-        e = np.zeros(12)
-        e[k] = h
-        J[:, k] = (fun(x0 + e) - fun(x0 - e)) / (2 * h)
-    # scale rows to comparable units: forces ~ 1 N, moments ~ 1e-2 N m, lengths ~ 1e-2 m
     rs = np.array([1, 1, 1e-2, 1e-2, 1e-2] + [1e-2] * 7)
     sv = np.linalg.svd((J / rs[:, None]) * scale[None, :], compute_uv=False)
-    assert sv[-1] / sv[0] < 1e-7, sv
+    assert sv[-1] / sv[0] < 1e-10, sv
     assert sv[-2] / sv[0] > 1e-5, sv
+    # its null vector is the redundancy: the one free direction of the reduced problem
+    c, Jr, _, _, _ = reduced_constraints(sol.as_vector(), sol.alpha_rad, sol.delta_rad, g)
+    assert np.linalg.matrix_rank(Jr * np.array([1] * 4 + [1e2] * 4), tol=1e-8 * np.abs(Jr).max()) == 7
 
 
 def test_reduced_jacobian_matches_finite_differences():
