@@ -7,6 +7,7 @@ Nomenclature: L_sp = 30 mm, r = 3 mm, E = 62 GPa, d_o = 0.889 mm, d_i = 0.762 mm
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -173,11 +174,13 @@ class Resolution:
         return cls(tuple(float(x) for x in f_user_n), W, name)
 
 
+@functools.lru_cache(maxsize=1)
 def mode1() -> Resolution:
     """Actuation mode 1: minimal force on the primary, f_user = 0, W = diag(0, 0, 0, 1)."""
     return Resolution.diagonal((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), "mode 1")
 
 
+@functools.lru_cache(maxsize=64)
 def mode2(geometry: SubsegmentGeometry | None = None, f_user_n: float = 5.0) -> Resolution:
     """Actuation mode 2: distributed loads, f_user = 5 N each, W = diag(1/EsIs, ..., 1/EpIp).
 

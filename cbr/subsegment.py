@@ -377,20 +377,25 @@ def _cold(alpha, delta, geom, res, max_iter=_MAX_ITER):
     raise err
 
 
+@functools.lru_cache(maxsize=64)
+def _static_scaling(geom: SubsegmentGeometry, res: Resolution):
+    """Variable scales and the objective's scaled gradient/Hessian factors (per geometry and resolution)."""
+    sF, sM = _scales(geom)
+    xs = np.array([sF] * 4 + [sM] * 4)
+    gscale = max(1.0, float(np.abs(res.W).max()) * (sF + float(np.abs(res.f_user).max())) ** 2)
+    # objective gradient and Hessian in scaled variables: 2 S W (|F| - f_user) sF / gscale
+    W2 = 2.0 * res.W * (sF / gscale)
+    H2 = 2.0 * res.W * (sF * sF / gscale)
+    return sF, xs, res.f_user, W2, H2
+
+
 class _Problem:
     """Scaled evaluation of the reduced problem; variables y = x / scale."""
 
     def __init__(self, alpha, delta, geom: SubsegmentGeometry, res: Resolution):
         self.alpha, self.delta, self.geom, self.res = alpha, delta, geom, res
         self.ctx = _Context(alpha, delta, geom)
-        sF, sM = _scales(geom)
-        self.sF = sF
-        self.xs = np.array([sF] * 4 + [sM] * 4)
-        self.gscale = max(1.0, float(np.abs(res.W).max()) * (sF + float(np.abs(res.f_user).max())) ** 2)
-        # objective gradient and Hessian in scaled variables: 2 S W (|F| - f_user) sF / gscale
-        self.fu = res.f_user
-        self.W2 = 2.0 * res.W * (sF / self.gscale)
-        self.H2 = 2.0 * res.W * (sF * sF / self.gscale)
+        self.sF, self.xs, self.fu, self.W2, self.H2 = _static_scaling(geom, res)
 
     def eval(self, y):
         """(c, Js, gy, Hy) at scaled point y; None when a backbone is not real there."""
@@ -467,7 +472,7 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
             grad_red = float(n @ gy)
             if _DEBUG:
                 print(it, resid, grad_red)
-            stalled = resid > 1e-3 * resid_old and resid > 1e-10
+            stalled = resid > 1e-2 * resid_old and resid > 1e-10
             resid_old = resid
             if Hn_cached is None or stalled:
                 # multipliers: J^T lam = grad g (least squares through the normal equations)
