@@ -254,6 +254,95 @@ def _cmd_solve(args) -> int:
     return 0
 
 
+def _angle_pairs(values, name: str) -> list[tuple[float, float]]:
+    out = []
+    for text in values:
+        a, b = _floats(text, name, (2,))
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise argparse.ArgumentTypeError(f"{name}: expected finite angles in deg, got {text!r}")
+        out.append((a, b))
+    return out
+
+
+def _cmd_kinematics(args) -> int:
+    from .circular import THETA_0, bending_vector_from_psi, psi_from_bending_vector
+    from .errors import CbrError
+    from .robot import load_robot
+
+    prog = "cbr kinematics"
+    try:
+        desc = load_robot(args.robot)
+        K = len(desc.segments)
+        if args.bending_deg:
+            b = [(math.radians(x), math.radians(y)) for x, y in _angle_pairs(args.bending_deg, "--bending-deg")]
+        else:
+            psi = _angle_pairs(args.config or [], "--config")
+            for tl, _ in psi:
+                if tl > 90.0:
+                    raise argparse.ArgumentTypeError(f"--config: theta_L = {tl:g} deg > 90 deg (90 is straight)")
+            b = [bending_vector_from_psi(math.radians(tl), math.radians(d)) for tl, d in psi]
+        if len(b) != K:
+            raise argparse.ArgumentTypeError(
+                f"{desc.name} has {K} segment{'s' if K != 1 else ''}; give {K} --config THETA_L,DELTA "
+                f"(or --bending-deg TX,TY) values, got {len(b)}")
+        robot = desc.build(args.model, plant=args.plant)
+        kin = robot.kinematics(b, jacobian=False)
+        violations = robot.limit_violations(b)
+    except argparse.ArgumentTypeError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except CbrError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    T = kin.tip_pose
+    segs = []
+    for k, (u, v) in enumerate(b):
+        tl, d = psi_from_bending_vector(u, v)
+        segs.append({"name": desc.segments[k].name, "theta_L_rad": tl, "delta_rad": d,
+                     "bending_vector_rad": [u, v], "q_m": kin.q_m[k].tolist()})
+    rep = {
+        "units": "SI (m, rad); frame: robot base (segment 0's BDS); q_i = L_i - L including pass-through",
+        "robot": desc.name,
+        "model": args.model,
+        "plant": bool(args.plant),
+        "segments": segs,
+        "q_m": kin.q_m.tolist(),
+        "tip_position_m": T[:3, 3].tolist(),
+        "tip_rotation": T[:3, :3].tolist(),
+        "limit_violations": [str(v) for v in violations],
+    }
+    if args.json:
+        print(json.dumps(rep))
+        return 0
+    lines = [f"{desc.name} ({args.model} model{', plant' if args.plant else ''})"]
+    for k, s in enumerate(segs):
+        q = ", ".join(f"{x * 1e3:.4f}" for x in s["q_m"])
+        lines.append(f"segments[{k}] {s['name']}: theta_L = {math.degrees(s['theta_L_rad']):.4f} deg, "
+                     f"delta = {math.degrees(s['delta_rad']):.4f} deg, bend = {math.degrees(THETA_0 - s['theta_L_rad']):.4f} deg, "
+                     f"q = [{q}] mm")
+    lines.append("tip position (base frame) = [" + ", ".join(f"{x * 1e3:.4f}" for x in rep["tip_position_m"]) + "] mm")
+    lines.append("tip rotation (base <- GCS) =")
+    lines += ["  [" + ", ".join(f"{x: .6f}" for x in row) + "]" for row in rep["tip_rotation"]]
+    for v in violations:
+        lines.append(f"limit violated: {v}")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .errors import CbrError
+    from .robot import load_robot
+
+    try:
+        desc = load_robot(args.file)
+    except CbrError as exc:
+        print(f"cbr check: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(desc.summary())
+    print(f"{args.file}: OK")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, no traceback
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
@@ -267,6 +356,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="draw the backbones against circular arcs")
     p.set_defaults(func=_cmd_solve)
+    k = sub.add_parser("kinematics", help="q and tip pose of a robot description (circular or exact model)")
+    k.add_argument("--robot", required=True, metavar="FILE", help="robot description (TOML, robots/)")
+    cfg = k.add_mutually_exclusive_group(required=True)
+    cfg.add_argument("--config", action="append", metavar="THETA_L,DELTA",
+                     help="one per segment, base first: tip angle theta_L (90 = straight) and delta, deg")
+    cfg.add_argument("--bending-deg", action="append", metavar="TX,TY",
+                     help="one per segment, base first: bending vector theta (cos delta, sin delta), deg")
+    k.add_argument("--model", choices=("circular", "exact"), default="circular", help="segment model (default circular)")
+    k.add_argument("--plant", action="store_true", help="use the description's plant parameters instead of the controller's")
+    k.add_argument("--json", action="store_true", help="print one JSON object")
+    k.set_defaults(func=_cmd_kinematics)
+    c = sub.add_parser("check", help="validate a robot description and print a summary")
+    c.add_argument("file", metavar="FILE", help="robot description (TOML)")
+    c.set_defaults(func=_cmd_check)
     return parser
 
 

@@ -111,3 +111,68 @@ def test_plant_differs_from_controller():
     b = [[0.5, 0.0], [0.2, 0.3]]
     assert plant.q_m(b)[0, 0] == pytest.approx(1.1 * ctrl.q_m(b)[0, 0])
     assert copy.deepcopy(d) == d
+
+
+# ---- command line: cbr kinematics, cbr check
+
+
+def _run(capsys, argv):
+    from cbr.cli import main
+
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse errors
+        rc = e.code
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_cli_kinematics_json_matches_the_library(capsys):
+    import json
+
+    import numpy as np
+
+    from cbr.circular import bending_vector_from_psi
+
+    f = str(ROBOTS / "two_segment_4p2mm.toml")
+    rc, out, err = _run(capsys, ["kinematics", "--robot", f, "--config", "60,15", "--config", "80,-30", "--json"])
+    assert rc == 0 and err == ""
+    rep = json.loads(out)
+    b = [bending_vector_from_psi(math.radians(60), math.radians(15)), bending_vector_from_psi(math.radians(80), math.radians(-30))]
+    rob = load_robot(f).build()
+    np.testing.assert_allclose(rep["q_m"], rob.q_m(b), atol=1e-15)
+    np.testing.assert_allclose(rep["tip_position_m"], rob.tip_pose(b)[:3, 3], atol=1e-15)
+    assert np.array(rep["tip_rotation"]).shape == (3, 3)
+    assert [s["q_m"] for s in rep["segments"]] == rep["q_m"]
+    # the same configuration as a bending vector in degrees
+    bd = [f"{math.degrees(x)!r},{math.degrees(y)!r}" for x, y in b]
+    rc, out2, _ = _run(capsys, ["kinematics", "--robot", f, "--bending-deg", bd[0], "--bending-deg", bd[1], "--json"])
+    np.testing.assert_allclose(json.loads(out2)["tip_position_m"], rep["tip_position_m"], atol=1e-15)
+
+
+def test_cli_kinematics_exact_model_and_text(capsys):
+    f = str(ROBOTS / "xu_simaan_7p5mm.toml")
+    rc, out, _ = _run(capsys, ["kinematics", "--robot", f, "--config", "60,15", "--model", "exact"])
+    assert rc == 0 and "q = [" in out and "tip position" in out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["kinematics", "--robot", "nonexistent.toml", "--config", "60,15"], "nonexistent.toml"),
+    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60,15", "--config", "70,0"], "1 segment"),
+    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60"], "--config"),
+    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "100,0"], "theta_L"),
+    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60,0", "--model", "spline"], "model"),
+])
+def test_cli_errors_are_one_line_and_exit_2(capsys, argv, needle):
+    rc, out, err = _run(capsys, argv)
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and needle in err
+
+
+def test_cli_check(capsys, tmp_path):
+    rc, out, err = _run(capsys, ["check", str(ROBOTS / "two_segment_4p2mm.toml")])
+    assert rc == 0 and "2 segments" in out and "OK" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROBOTS / "xu_simaan_7p5mm.toml").read_text().replace("pitch_radius_mm = 3.0", "pitch_radius_mm = -3.0"))
+    rc, out, err = _run(capsys, ["check", str(bad)])
+    assert rc == 2 and "segments[0].pitch_radius_mm" in err and err.count("\n") == 1
