@@ -51,7 +51,9 @@ __all__ = [
 #: Convergence tolerance on the scaled constraint residual (max norm).
 CONSTRAINT_TOL = 1e-12
 #: Tolerance on the scaled reduced gradient (optimality along the redundancy).
-OPTIMALITY_TOL = 1e-10
+OPTIMALITY_TOL = 1e-9
+#: Largest remaining Newton step (scaled variables, ~1e-8 N and 1e-10 N m) at convergence.
+STEP_TOL = 1e-8
 _MAX_ITER = 60
 _FD_STEP = 1e-7
 #: A warm start re-measures the constraint curvature after this many solves without.
@@ -88,7 +90,8 @@ class SubsegmentSolution:
     residual: float  #: max scaled residual of the solver's constraints
     curvature: tuple | None = None  #: solver state (null vector, curvature) reused by warm starts
     resolution: Resolution | None = None
-    #: (alpha, x) of the solution this one was warm-started from: a secant predictor for sweeps
+    #: ((alpha, x), ...) of the solutions this one was warm-started from, newest
+    #: first (at most two): the predictor of the next solve in a sweep
     predecessor: tuple | None = None
 
     @property
@@ -495,7 +498,7 @@ def _newton_kkt(x0, alpha, delta, geom, res: Resolution, max_iter=_MAX_ITER, cur
                 h = max(abs(h), 1e-3)
             pz = -(grad_red + float(Hn @ py)) / h
             step = py + pz * n
-            if resid < CONSTRAINT_TOL and abs(grad_red) < OPTIMALITY_TOL and np.abs(step).max() < 1e-9:
+            if resid < CONSTRAINT_TOL and abs(grad_red) < OPTIMALITY_TOL and np.abs(step).max() < STEP_TOL:
                 return y * prob.xs, it, resid, (n, Hn_cached, 0 if measured else age + 1, ev_lengths)
             t = 1.0
             for _ in range(40):
@@ -569,15 +572,12 @@ def solve_subsegment(
         pred = None
         if isinstance(warm_start, SubsegmentSolution):
             curv0 = warm_start.curvature
-            pred = (warm_start.alpha_rad, x0)
-            prev = warm_start.predecessor
             same = (warm_start.delta_rad == delta and warm_start.geometry == geom
                     and warm_start.resolution == res)
-            if same and prev is not None:
-                da_prev = warm_start.alpha_rad - prev[0]
-                da = alpha - warm_start.alpha_rad
-                if da_prev != 0.0 and 0.0 < da / da_prev <= 2.0:
-                    guess = x0 + (x0 - prev[1]) * (da / da_prev)  # secant predictor
+            history = warm_start.predecessor if same and warm_start.predecessor else ()
+            # sweep history: up to the two previous (alpha, x), newest first
+            pred = ((warm_start.alpha_rad, x0),) + tuple(history[:1])
+            guess = _extrapolate(alpha, ((warm_start.alpha_rad, x0),) + tuple(history[:2]), x0)
         try:
             x, it, r, curv = _newton_kkt(guess, alpha, delta, geom, res, curvature=curv0)
         except ConvergenceError:
@@ -652,6 +652,30 @@ def _locate_fold(x_good, a_good, a_bad, delta, geom, res, curv):
         else:
             a_bad = a_mid
     return a_good
+
+
+def _extrapolate(alpha, points, fallback):
+    """Polynomial predictor through up to three previous (alpha, x), newest first.
+
+    Used only for steps in the direction of the sweep and no longer than twice
+    the last step; otherwise the newest solution itself.
+    """
+    if len(points) < 2:
+        return fallback
+    a0 = points[0][0]
+    da_last = a0 - points[1][0]
+    da = alpha - a0
+    if da_last == 0.0 or not (0.0 < da / da_last <= 2.0):
+        return fallback
+    if len(points) == 3:  # quadratic (Lagrange) through the three
+        (a0, x0), (a1, x1), (a2, x2) = points
+        if a1 != a2 and a0 != a2:
+            l0 = (alpha - a1) * (alpha - a2) / ((a0 - a1) * (a0 - a2))
+            l1 = (alpha - a0) * (alpha - a2) / ((a1 - a0) * (a1 - a2))
+            l2 = (alpha - a0) * (alpha - a1) / ((a2 - a0) * (a2 - a1))
+            return l0 * x0 + l1 * x1 + l2 * x2
+    (a0, x0), (a1, x1) = points[:2]
+    return x0 + (x0 - x1) * (da / da_last)  # secant
 
 
 def _continuation(alpha, delta, geom, res) -> SubsegmentSolution:
