@@ -42,7 +42,7 @@ from .circular import (
 )
 from .errors import ParameterError
 from .params import Resolution, mode1
-from .segment import SegmentGeometry, solve_segment_theta
+from .segment import SegmentGeometry, homogeneous, solve_segment_theta
 
 __all__ = [
     "EXACT_FD_STEP_RAD",
@@ -80,10 +80,7 @@ class SegmentKinematics:
     @property
     def tip_pose(self) -> np.ndarray:
         """(4, 4) homogeneous BDS <- GCS."""
-        T = np.eye(4)
-        T[:3, :3] = self.tip_rotation
-        T[:3, 3] = self.tip_position_m
-        return T
+        return homogeneous(self.tip_rotation, self.tip_position_m)
 
 
 def _check_b(bending_vector_rad) -> tuple[float, float]:

@@ -37,7 +37,7 @@ from .subsegment import (
     solve_subsegment,
 )
 
-__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps", "subsegment_backbone_points", "THETA_0"]
+__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps", "subsegment_backbone_points", "homogeneous", "THETA_0"]
 
 #: Tangent angle of a straight segment (Nomenclature: theta_0 = pi/2).
 THETA_0 = 0.5 * math.pi
@@ -78,6 +78,14 @@ class SegmentGeometry:
     def uniform(cls, n: int = 1, subsegment_length_m: float = 30e-3, **kwargs) -> "SegmentGeometry":
         g = SubsegmentGeometry.uniform(subsegment_length_m, **kwargs)
         return cls((subsegment_length_m,) * n, g.pitch_radius_m, g.tubes)
+
+
+def homogeneous(rotation: np.ndarray, position_m: np.ndarray) -> np.ndarray:
+    """(4, 4) homogeneous transform from a (3, 3) rotation and a (3,) position."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = position_m
+    return T
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -161,10 +169,7 @@ class SegmentSolution:
     @property
     def tip_pose(self) -> np.ndarray:
         """(4, 4) homogeneous transform BDS <- GCS."""
-        T = np.eye(4)
-        T[:3, :3] = self.tip_rotation
-        T[:3, 3] = self.tip_position_m
-        return T
+        return homogeneous(self.tip_rotation, self.tip_position_m)
 
     def backbone_curves(self, points_per_subsegment: int = 41, circular: bool = False) -> list[np.ndarray]:
         """Points along backbones 1, 2, 3, p in BDS, each (n*(k-1)+1, 3), base to tip.
