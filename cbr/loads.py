@@ -1,0 +1,731 @@
+"""External tip wrench on one subsegment: deflection and shape restoration (paper Sec. 5).
+
+Frames, signs and units: docs/conventions.md.  Everything is in the subsegment
+frame SPS of the (single, distal = proximal) subsegment: x along the base
+disk's normal, the robot bends toward -y, z normal to the bending plane.
+
+Unknowns (14, "u"): the disk's force on each backbone tip in Cartesian SPS
+components (g_x,j, g_y,j), j = 1, 2, 3, p (smooth through f_j = 0, unlike
+the paper's (f_j, phi_j)), the tip moments m_j, the bending angle alpha and
+the bending-plane angle delta.
+
+Rows (``_evaluate``), all with analytic partials from App. C:
+
+0, 1   force balance of the end disk, x and y (Eq. 1), with the external force
+2      moment balance about G_p, z (Eq. 1), with the external moment
+3      Q_delta: generalised force conjugate to delta (virtual work, below)
+4..9   compatibility x, y of backbones 1, 2, 3 (Eq. 12)
+10     primary length (Eq. 24)
+11..13 secondary lengths sqrt(EI_i/2) I1_i
+14, 15 primary tip G_p in SPS (T_px, T_py of Table 5)
+
+**The out-of-plane condition.**  Eq. (1)'s moment rows x and y are
+``sum_i r sin(delta_i) f_i (-sin phi_i, cos phi_i)``.  Under an in-plane load
+the forces are no longer parallel and the two rows are independent: taken
+literally the problem is over-determined.  The planar model keeps one
+condition, the generalised force conjugate to delta.  Rotating the bending
+plane by d delta at fixed lengths and fixed in-plane shape moves secondary i's
+tip relative to its base by ``r sin(delta_i) (sin alpha, cos alpha - 1) d delta``
+(SPS), so ``Q_delta = sum_i g_i . r sin(delta_i) (sin alpha, cos alpha - 1)``;
+an in-plane wrench at the end disk does no work in that rotation.  Unloaded
+it is ``2 r sin(alpha/2) sum_i sin(delta_i) F_i``, the unloaded solver's row.
+tests/test_loads.py checks it against the total potential energy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .elliptic import backbone_integrals, int_cs
+from .errors import CbrError, ConvergenceError, ParameterError
+from .params import BETA, Resolution, SubsegmentGeometry, check_finite, mode2
+from .subsegment import SubsegmentSolution, full_constraints, solve_subsegment
+
+__all__ = [
+    "PlanarWrench",
+    "LoadedSubsegment",
+    "LoadLimitError",
+    "BucklingError",
+    "deflect",
+    "restore",
+    "solve_delta_fixed",
+    "elastic_energy_j",
+    "buckling_limit_n",
+    "TARGETS",
+    "LOADED_TOL",
+    "BUCKLING_MARGIN",
+]
+
+#: Convergence tolerance on the scaled residual (max norm) of every loaded solve.
+LOADED_TOL = 1e-12
+#: Tolerance on the scaled reduced gradient of Eq. (23) (restoration).
+OPTIMALITY_TOL = 1e-11
+#: A compressed backbone may carry at most this fraction of its clamped-clamped Euler load.
+BUCKLING_MARGIN = 0.8
+#: Restoration targets: Eq. (40); Eq. (41) as the paper solves it (T_py only); Eq. (41) exactly.
+TARGETS = ("orientation", "position", "position-exact")
+_MAX_ITER = 50
+_FD_STEP = 1e-7
+#: Force below which a backbone's Cartesian force is nudged off zero (the partials divide by f).
+_F_FLOOR = 1e-13
+_MIN_LOAD_STEP = 1.0 / 1024.0
+
+# row indices
+_R_EQ = (0, 1, 2)  # force x, y, moment z
+_R_QD = 3
+_R_COMP = tuple(range(4, 10))
+_R_LP = 10
+_R_LS = (11, 12, 13)
+_R_TX, _R_TY = 14, 15
+# column indices
+_C_GX = (0, 1, 2, 3)
+_C_GY = (4, 5, 6, 7)
+_C_M = (8, 9, 10, 11)
+_C_A, _C_D = 12, 13
+
+
+class LoadLimitError(ConvergenceError):
+    """No equilibrium near the unloaded one for this load (continuation in the load stalled).
+
+    ``force_n`` (2,), ``moment_nm``: the load asked for (SPS); ``fraction``: the
+    largest fraction of it for which an equilibrium was followed.
+    """
+
+    def __init__(self, force_n, moment_nm: float, fraction: float, residual: float, iterations: int,
+                 alpha_rad: float | None = None):
+        self.force_n = tuple(float(v) for v in force_n)
+        self.moment_nm = float(moment_nm)
+        self.fraction = float(fraction)
+        ConvergenceError.__init__(
+            self,
+            f"no equilibrium near the unloaded one under f_e = ({self.force_n[0]:.6g}, {self.force_n[1]:.6g}) N, "
+            f"m_e = {self.moment_nm:.6g} N m; followed up to {100.0 * self.fraction:.3g} % of that load",
+            residual, iterations, alpha_rad)
+
+
+class BucklingError(CbrError):
+    """A backbone's compressive force exceeds its buckling limit.
+
+    ``backbone`` ("1", "2", "3" or "p"), ``compression_n`` (N, > 0), ``limit_n``
+    (BUCKLING_MARGIN times the clamped-clamped Euler load 4 pi^2 EI / L_s^2),
+    ``force_n``, ``moment_nm``: the external load.
+    """
+
+    def __init__(self, backbone: str, compression_n: float, limit_n: float, force_n, moment_nm: float):
+        self.backbone, self.compression_n, self.limit_n = backbone, float(compression_n), float(limit_n)
+        self.force_n = tuple(float(v) for v in force_n)
+        self.moment_nm = float(moment_nm)
+        super().__init__(
+            f"backbone {backbone} is compressed by {self.compression_n:.4g} N under f_e = "
+            f"({self.force_n[0]:.6g}, {self.force_n[1]:.6g}) N, m_e = {self.moment_nm:.6g} N m; "
+            f"its buckling limit is {self.limit_n:.4g} N ({BUCKLING_MARGIN:g} x 4 pi^2 EI / L_s^2)")
+
+
+@dataclass(frozen=True)
+class PlanarWrench:
+    """External wrench on the end disk, in the bending plane.
+
+    ``force_n`` (2,): force at the primary's tip G_p, N, components along
+    (x_s, y_s) of the subsegment frame SPS; ``moment_nm``: moment about z_s, N m.
+    """
+
+    force_n: tuple[float, float] = (0.0, 0.0)
+    moment_nm: float = 0.0
+
+    def __post_init__(self):
+        if len(self.force_n) != 2:
+            raise ParameterError("force_n", self.force_n, "2 in-plane components (x_s, y_s) in N")
+        fx = check_finite("force_n[0]", self.force_n[0], "a finite force in N")
+        fy = check_finite("force_n[1]", self.force_n[1], "a finite force in N")
+        object.__setattr__(self, "force_n", (fx, fy))
+        object.__setattr__(self, "moment_nm", check_finite("moment_nm", self.moment_nm, "a finite moment in N m"))
+
+    def scaled(self, s: float) -> "PlanarWrench":
+        return PlanarWrench((s * self.force_n[0], s * self.force_n[1]), s * self.moment_nm)
+
+    @property
+    def is_zero(self) -> bool:
+        return self.force_n == (0.0, 0.0) and self.moment_nm == 0.0
+
+
+@dataclass(frozen=True)
+class LoadedSubsegment:
+    """Equilibrium of one subsegment under an external wrench.  SI units, SPS frame.
+
+    Vectors in backbone order 1, 2, 3, p.
+    """
+
+    alpha_rad: float
+    delta_rad: float
+    force_sps_n: np.ndarray  #: (4, 2) force of the end disk on each backbone tip, SPS
+    m_nm: np.ndarray  #: (4,) tip moments, N m
+    length_m: np.ndarray  #: (4,) backbone lengths L_s
+    chord_sps_m: np.ndarray  #: (4, 2) base-to-tip vector of each backbone, SPS
+    wrench: PlanarWrench
+    geometry: SubsegmentGeometry
+    turn_base: tuple[bool, bool, bool, bool]  #: backbones whose tangent turns back near the base
+    iterations: int
+    residual: float  #: max scaled residual of the solved rows
+    q_delta_nm: float = 0.0  #: Q_delta at the solution (0 unless delta was held)
+    multiplier: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def f_n(self) -> np.ndarray:
+        """Force magnitudes f_j (Eq. 3), N."""
+        return np.hypot(self.force_sps_n[:, 0], self.force_sps_n[:, 1])
+
+    @property
+    def phi_rad(self) -> np.ndarray:
+        """Force directions phi_j (Eq. 3), rad; 0 for a zero force."""
+        return np.arctan2(self.force_sps_n[:, 1], self.force_sps_n[:, 0])
+
+    @property
+    def tip_position_sps_m(self) -> np.ndarray:
+        """Primary tip G_p in SPS (x, y, 0): Table 5's T_px, T_py."""
+        return np.array([self.chord_sps_m[3, 0], self.chord_sps_m[3, 1], 0.0])
+
+    @property
+    def q_m(self) -> np.ndarray:
+        """Actuation q_i = L_si - L_sp (Eq. 33), secondaries 1, 2, 3, m."""
+        return self.length_m[:3] - self.geometry.length_m
+
+    @property
+    def full_residual(self) -> np.ndarray:
+        """The paper's 13 rows (Eqs. 1, 12, 24) with the load, via :func:`cbr.full_constraints`.
+
+        Rows 3 and 4 (out-of-plane moments) are not conditions of the planar
+        loaded model (module docstring); the others vanish at the solution.
+        """
+        return full_constraints(self.f_n, self.phi_rad, self.m_nm, self.alpha_rad, self.delta_rad, self.geometry,
+                                f_ext=self.wrench.force_n, m_ext=self.wrench.moment_nm,
+                                turn_base=np.array(self.turn_base))
+
+    @property
+    def elastic_energy_j(self) -> float:
+        """Elastic energy of the four backbones, J (closed form, :func:`elastic_energy_j`)."""
+        return elastic_energy_j(self.force_sps_n, self.m_nm, self.alpha_rad, self.length_m, self.chord_sps_m,
+                                self.geometry.EI)
+
+    @property
+    def potential_energy_j(self) -> float:
+        """Elastic energy minus the work of the (dead) external wrench, J.
+
+        The force acts at G_p, the moment turns with the end disk (angle -alpha).
+        """
+        fe = self.wrench.force_n
+        work = fe[0] * self.chord_sps_m[3, 0] + fe[1] * self.chord_sps_m[3, 1] - self.wrench.moment_nm * self.alpha_rad
+        return self.elastic_energy_j - work
+
+    def as_vector(self) -> np.ndarray:
+        """The 14 unknowns u (g_x, g_y, m, alpha, delta)."""
+        return np.concatenate([self.force_sps_n[:, 0], self.force_sps_n[:, 1], self.m_nm,
+                               [self.alpha_rad, self.delta_rad]])
+
+
+def elastic_energy_j(force_sps_n, m_nm, alpha_rad, length_m, chord_sps_m, EI) -> float:
+    """Bending energy sum_j int EI_j theta'^2 / 2 ds of the backbones, J.
+
+    From Eq. (6), ``(EI/2) theta'^2 = a - f cos(theta - phi)``, so per backbone
+    ``U = a L_s - g . chord`` with ``a = m^2/(2EI) + g . (cos alpha, -sin alpha)``
+    (the tip value) and g the tip force vector.  Arrays: (4, 2), (4,), -, (4,), (4, 2), (4,).
+    """
+    g = np.asarray(force_sps_n, float)
+    m = np.asarray(m_nm, float)
+    a = m * m / (2.0 * np.asarray(EI, float)) + g[:, 0] * math.cos(alpha_rad) - g[:, 1] * math.sin(alpha_rad)
+    return float(np.sum(a * np.asarray(length_m, float) - np.sum(g * np.asarray(chord_sps_m, float), axis=1)))
+
+
+def buckling_limit_n(geometry: SubsegmentGeometry, length_m) -> np.ndarray:
+    """BUCKLING_MARGIN x the clamped-clamped Euler load 4 pi^2 EI / L_s^2 of each backbone, N (4,).
+
+    Both ends of every backbone are held perpendicular to a disk and their
+    relative lateral motion is fixed by the other backbones (compatibility),
+    hence the clamped-clamped (no sway) column.
+    """
+    L = np.asarray(length_m, float)
+    return BUCKLING_MARGIN * 4.0 * math.pi ** 2 * geometry.EI / (L * L)
+
+
+# ---------------------------------------------------------------------------
+# Rows and analytic Jacobian
+# ---------------------------------------------------------------------------
+
+def _scales(geom: SubsegmentGeometry):
+    L = geom.length_m
+    sF = geom.EI[3] / (L * L)
+    sM = sF * L
+    row = np.array([sF, sF, sM, sM] + [L] * 6 + [L] * 4 + [L, L])
+    col = np.array([sF] * 8 + [sM] * 4 + [1.0, 1.0])
+    return row, col
+
+
+def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jacobian: bool = True):
+    """All 16 rows (SI, unscaled, targets not subtracted) and their (16, 14) Jacobian.
+
+    Returns (rows, J) or (rows, None); rows are NaN where a backbone is not real.
+    """
+    u = np.asarray(u, float)
+    gx, gy, m = u[0:4].copy(), u[4:8], u[8:12]
+    alpha, delta = float(u[12]), float(u[13])
+    f = np.hypot(gx, gy)
+    tiny = f < _F_FLOOR
+    if np.any(tiny):  # direction of a vanishing force: along x (the partials divide by f)
+        gx = np.where(tiny, _F_FLOOR, gx)
+        f = np.hypot(gx, gy)
+    phi = np.arctan2(gy, gx)
+    EI = geom.EI
+    r = geom.pitch_radius_m
+    res = backbone_integrals(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+    I1, Ic, Is = res[:3]
+    cph, sph = gx / f, gy / f
+    intc, ints = cph * Ic + sph * Is, sph * Ic - cph * Is
+    k = np.sqrt(EI / 2.0)
+    di = delta + BETA * np.arange(3)
+    cdi, sdi = np.cos(di), np.sin(di)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    fe, me = wrench.force_n, wrench.moment_nm
+    gxs, gys = gx[:3], gy[:3]
+    rows = np.empty(16)
+    rows[0] = fe[0] - gx.sum()
+    rows[1] = fe[1] - gy.sum()
+    rows[2] = me - m.sum() + r * float(np.sum(cdi * (sa * gys - ca * gxs)))
+    rows[3] = r * float(np.sum(sdi * (sa * gxs + (ca - 1.0) * gys)))
+    cx, cy = k * intc, k * ints
+    rows[4:10:2] = cx[3] - cx[:3] - r * sa * cdi
+    rows[5:10:2] = cy[3] - cy[:3] - r * cdi * (ca - 1.0)
+    lengths = k * I1
+    rows[10] = lengths[3] - geom.length_m
+    rows[11:14] = lengths[:3]
+    rows[14], rows[15] = cx[3], cy[3]
+    if not jacobian:
+        return rows, None
+    dI1, dIc, dIs = res[3:]
+    # partials of Int_c, Int_s in (f, phi, m, alpha) (Eqs. C5-C9)
+    dintc = cph[:, None] * dIc + sph[:, None] * dIs
+    dints = sph[:, None] * dIc - cph[:, None] * dIs
+    dintc[:, 1] += -sph * Ic + cph * Is
+    dints[:, 1] += cph * Ic + sph * Is
+
+    def cart(d):
+        """(4, 4) partials in (f, phi, m, alpha) -> (4, 4) in (g_x, g_y, m, alpha)."""
+        out = np.empty_like(d)
+        out[:, 0] = cph * d[:, 0] - sph / f * d[:, 1]
+        out[:, 1] = sph * d[:, 0] + cph / f * d[:, 1]
+        out[:, 2:] = d[:, 2:]
+        return out
+
+    dcx = k[:, None] * cart(dintc)
+    dcy = k[:, None] * cart(dints)
+    dL = k[:, None] * cart(dI1)
+    J = np.zeros((16, 14))
+    J[0, 0:4] = -1.0
+    J[1, 4:8] = -1.0
+    J[2, 8:12] = -1.0
+    J[2, 0:3] = -r * cdi * ca
+    J[2, 4:7] = r * cdi * sa
+    J[2, _C_A] = r * float(np.sum(cdi * (ca * gys + sa * gxs)))
+    J[2, _C_D] = -r * float(np.sum(sdi * (sa * gys - ca * gxs)))
+    J[3, 0:3] = r * sdi * sa
+    J[3, 4:7] = r * sdi * (ca - 1.0)
+    J[3, _C_A] = r * float(np.sum(sdi * (ca * gxs - sa * gys)))
+    J[3, _C_D] = r * float(np.sum(cdi * (sa * gxs + (ca - 1.0) * gys)))
+    for i in range(3):
+        rx, ry = 4 + 2 * i, 5 + 2 * i
+        for q, cols in enumerate(((3, i), (7, 4 + i), (11, 8 + i))):
+            cp, cs = cols
+            J[rx, cp] += dcx[3, q]
+            J[ry, cp] += dcy[3, q]
+            J[rx, cs] -= dcx[i, q]
+            J[ry, cs] -= dcy[i, q]
+        J[rx, _C_A] = dcx[3, 3] - dcx[i, 3] - r * ca * cdi[i]
+        J[ry, _C_A] = dcy[3, 3] - dcy[i, 3] + r * cdi[i] * sa
+        J[rx, _C_D] = r * sa * sdi[i]
+        J[ry, _C_D] = r * sdi[i] * (ca - 1.0)
+    for j in range(4):
+        for q, c in enumerate((j, 4 + j, 8 + j, _C_A)):
+            J[10 if j == 3 else 11 + j, c] += dL[j, q]
+    for q, c in enumerate((3, 7, 11, _C_A)):
+        J[14, c] = dcx[3, q]
+        J[15, c] = dcy[3, q]
+    return rows, J
+
+
+# ---------------------------------------------------------------------------
+# Generic solver: Newton (square) or null-space SQP (one or more redundancies)
+# ---------------------------------------------------------------------------
+
+@dataclass
+class _Problem:
+    geom: SubsegmentGeometry
+    turn_base: tuple
+    wrench: PlanarWrench
+    rows: tuple  #: active row indices
+    cols: tuple  #: free column indices
+    targets: np.ndarray  #: (len(rows),) SI values subtracted from the rows
+    resolution: Resolution | None = None  #: objective of Eq. (23), or None (square problem)
+
+    def __post_init__(self):
+        rs, cs = _scales(self.geom)
+        self.rs = rs[list(self.rows)]
+        self.cs = cs[list(self.cols)]
+        self.ri = np.array(self.rows)
+        self.ci = np.array(self.cols)
+
+    def residual(self, u, jacobian=True):
+        rows, J = _evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
+        c = (rows[self.ri] - self.targets) / self.rs
+        if not np.all(np.isfinite(c)):
+            return None, None
+        if J is None:
+            return c, None
+        Js = J[np.ix_(self.ri, self.ci)] * self.cs[None, :] / self.rs[:, None]
+        if not np.all(np.isfinite(Js)):
+            return None, None
+        return c, Js
+
+    def objective(self, u):
+        """Eq. (23) on the force magnitudes: value, gradient and Hessian in the scaled free variables."""
+        res = self.resolution
+        gx, gy = u[0:4], u[4:8]
+        f = np.maximum(np.hypot(gx, gy), _F_FLOOR)
+        e = f - res.f_user
+        W = res.W
+        We = W @ e
+        val = float(e @ We)
+        nx, ny = gx / f, gy / f
+        grad = np.zeros(14)
+        grad[0:4] = 2.0 * We * nx
+        grad[4:8] = 2.0 * We * ny
+        H = np.zeros((14, 14))
+        D = np.zeros((4, 8))
+        D[np.arange(4), np.arange(4)] = nx
+        D[np.arange(4), 4 + np.arange(4)] = ny
+        H[:8, :8] = 2.0 * D.T @ W @ D
+        # curvature of |g|: (I - n n^T) / f per backbone
+        for j in range(4):
+            w = 2.0 * We[j] / f[j]
+            H[j, j] += w * (1.0 - nx[j] * nx[j])
+            H[4 + j, 4 + j] += w * (1.0 - ny[j] * ny[j])
+            H[j, 4 + j] -= w * nx[j] * ny[j]
+            H[4 + j, j] -= w * nx[j] * ny[j]
+        ci = self.ci
+        return val, grad[ci] * self.cs, H[np.ix_(ci, ci)] * np.outer(self.cs, self.cs)
+
+
+def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
+    """Solve prob from u0; returns (u, iterations, residual, multipliers or None). Raises ConvergenceError."""
+    u = np.array(u0, float)
+    ci, cs = prob.ci, prob.cs
+    c, Js = prob.residual(u)
+    if c is None:
+        raise ConvergenceError("initial point outside the domain of real backbones", float("nan"), 0, float(u[12]))
+    nrow, ncol = Js.shape
+    d = ncol - nrow
+    resid = float(np.abs(c).max())
+    lam = None
+    for it in range(1, max_iter + 1):
+        try:
+            if d == 0:
+                step = np.linalg.solve(Js, -c)
+                opt = 0.0
+            else:
+                Q, R = np.linalg.qr(Js.T, mode="complete")
+                Y, Z, R1 = Q[:, :nrow], Q[:, nrow:], R[:nrow]
+                p = -Y @ np.linalg.solve(R1.T, c)
+                _, gyv, Hg = prob.objective(u)
+                lam = np.linalg.solve(R1, Y.T @ gyv)
+                HZ = Hg @ Z
+                for col in range(d):
+                    du = np.zeros_like(u)
+                    du[ci] = _FD_STEP * Z[:, col] * cs
+                    _, Js_eps = prob.residual(u + du)
+                    if Js_eps is None:
+                        _, Js_eps = prob.residual(u - du)
+                        sgn = -1.0
+                    else:
+                        sgn = 1.0
+                    if Js_eps is not None:
+                        HZ[:, col] -= sgn * (Js_eps - Js).T @ lam / _FD_STEP
+                Hr = Z.T @ HZ
+                Hr = 0.5 * (Hr + Hr.T)
+                w, V = np.linalg.eigh(Hr)
+                w = np.maximum(np.abs(w), 1e-8)
+                rg = Z.T @ gyv
+                opt = float(np.abs(rg).max())
+                h = -V @ ((V.T @ (rg + HZ.T @ p)) / w)
+                step = p + Z @ h
+        except np.linalg.LinAlgError:
+            raise ConvergenceError("singular Jacobian of the loaded problem", resid, it, float(u[12])) from None
+        if resid < LOADED_TOL and opt < OPTIMALITY_TOL and float(np.abs(step).max()) < 1e-9:
+            return u, it, resid, lam
+        t = 1.0
+        for _ in range(30):
+            u_new = u.copy()
+            u_new[ci] += t * step * cs
+            c_new, Js_new = prob.residual(u_new)
+            if c_new is not None and (float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8) or t < 1e-3):
+                break
+            t *= 0.5
+        else:
+            raise ConvergenceError("line search failed in the loaded problem", resid, it, float(u[12]))
+        u, c, Js = u_new, c_new, Js_new
+        resid = float(np.abs(c).max())
+    raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
+
+
+def _build(prob: _Problem, u, it, resid, lam=None) -> LoadedSubsegment:
+    rows, _ = _evaluate(u, prob.geom, prob.turn_base, prob.wrench, jacobian=False)
+    # chords from the compatibility rows: chord_i = chord_p - (r sin a cos d_i, r cos d_i (cos a - 1))
+    alpha, delta = float(u[12]), float(u[13])
+    r = prob.geom.pitch_radius_m
+    tip = rows[14:16]
+    cdi = np.cos(delta + BETA * np.arange(3))
+    chords = np.empty((4, 2))
+    # exact chords of each backbone (not via compatibility, which holds only at a solution)
+    chords[3] = tip
+    chords[:3, 0] = tip[0] - rows[4:10:2] - r * math.sin(alpha) * cdi
+    chords[:3, 1] = tip[1] - rows[5:10:2] - r * cdi * (math.cos(alpha) - 1.0)
+    lengths = np.concatenate([rows[11:14], [rows[10] + prob.geom.length_m]])
+    sol = LoadedSubsegment(
+        alpha_rad=alpha, delta_rad=delta,
+        force_sps_n=np.stack([u[0:4], u[4:8]], axis=1).copy(), m_nm=u[8:12].copy(),
+        length_m=lengths, chord_sps_m=chords, wrench=prob.wrench, geometry=prob.geom,
+        turn_base=tuple(bool(v) for v in prob.turn_base), iterations=it, residual=resid,
+        q_delta_nm=float(rows[3]), multiplier=lam)
+    _check_buckling(sol)
+    return sol
+
+
+def _check_buckling(sol: LoadedSubsegment) -> None:
+    """Raise BucklingError when a backbone's compression (force against its chord) passes the limit."""
+    chord = sol.chord_sps_m
+    unit = chord / np.linalg.norm(chord, axis=1)[:, None]
+    compression = -np.sum(sol.force_sps_n * unit, axis=1)
+    limit = buckling_limit_n(sol.geometry, sol.length_m)
+    for j in range(4):
+        if compression[j] > limit[j]:
+            raise BucklingError("123p"[j], compression[j], limit[j], sol.wrench.force_n, sol.wrench.moment_nm)
+
+
+def _u_from_unloaded(s: SubsegmentSolution) -> np.ndarray:
+    f, phi = s.f_n, s.phi_rad
+    return np.concatenate([f * np.cos(phi), f * np.sin(phi), s.m_nm, [s.alpha_rad, s.delta_rad]])
+
+
+def _continuation(make_problem, u0, wrench: PlanarWrench):
+    """Solve make_problem(load fraction) from u0 (the unloaded state), the full load first,
+    then in growing fractions of the load when that fails.  Returns (prob, u, it, resid, lam)."""
+    if wrench.is_zero:
+        prob = make_problem(1.0)
+        return (prob,) + _solve(prob, u0)
+    s_done, u, it_total = 0.0, np.array(u0, float), 0
+    step = 1.0
+    last = None
+    while True:
+        s_next = min(1.0, s_done + step)
+        prob = make_problem(s_next)
+        try:
+            # secant predictor would need two points; the previous solution is close enough
+            u_new, it, resid, lam = _solve(prob, u)
+        except ConvergenceError as exc:
+            last = exc
+            step *= 0.5
+            if step < _MIN_LOAD_STEP:
+                raise LoadLimitError(wrench.force_n, wrench.moment_nm, s_done, getattr(last, "residual", float("nan")),
+                                     it_total, float(u[12])) from None
+            continue
+        it_total += it
+        s_done, u = s_next, u_new
+        if s_done >= 1.0:
+            return prob, u, it_total, resid, lam
+        step = min(2.0 * step, 1.0 - s_done)
+
+
+# ---------------------------------------------------------------------------
+# Public solves
+# ---------------------------------------------------------------------------
+
+def _check_lengths(lengths_m) -> np.ndarray:
+    L = np.asarray(lengths_m, dtype=float)
+    if L.shape != (3,) or not np.all(np.isfinite(L)) or np.any(L <= 0):
+        raise ParameterError("lengths_m", lengths_m, "3 finite secondary backbone lengths > 0 m (order 1, 2, 3)")
+    return L
+
+
+def _circular_inverse(L, geom: SubsegmentGeometry):
+    """(alpha, delta) of the circular model (Eq. 36: L_i = L - r alpha cos delta_i) from 3 lengths."""
+    q = L - geom.length_m
+    sig = BETA * np.arange(3)
+    ac = -2.0 / (3.0 * geom.pitch_radius_m) * float(np.sum(q * np.cos(sig)))
+    as_ = 2.0 / (3.0 * geom.pitch_radius_m) * float(np.sum(q * np.sin(sig)))
+    return math.hypot(ac, as_), math.atan2(as_, ac)
+
+
+#: Below this circular-model bending angle the lengths are taken as a straight segment (rad).
+_STRAIGHT_RAD = 1e-6
+
+
+def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentGeometry | None = None,
+            start: SubsegmentSolution | LoadedSubsegment | None = None) -> LoadedSubsegment:
+    """Forward kinestatics of one subsegment: secondary lengths (3,) m and a wrench -> equilibrium.
+
+    alpha and delta are unknowns (14 equations, 14 unknowns, Newton with the
+    analytic Jacobian).  ``start``: a nearby solution (default: the unloaded
+    mode-1 solution at the circular model's (alpha, delta) for these lengths).
+    The load is applied at once, or in growing fractions when that fails.
+
+    Raises LoadLimitError (no equilibrium near the unloaded one), BucklingError,
+    ParameterError.
+    """
+    L = _check_lengths(lengths_m)
+    geom = geometry or SubsegmentGeometry()
+    wrench = wrench or PlanarWrench()
+    if start is None:
+        a0, d0 = _circular_inverse(L, geom)
+        if a0 < _STRAIGHT_RAD:
+            raise ParameterError("lengths_m", tuple(L), "lengths of a bent subsegment (the straight one has no bending plane)")
+        start = solve_subsegment(min(a0, math.radians(170.0)), d0, geom)
+    if isinstance(start, SubsegmentSolution):
+        u0 = _u_from_unloaded(start)
+        turn = tuple(bool(v) for v in start.turning)
+    else:
+        u0 = start.as_vector()
+        turn = start.turn_base
+    rows = _R_EQ + (_R_QD,) + _R_COMP + (_R_LP,) + _R_LS
+    targets = np.zeros(14)
+    targets[11:14] = L
+
+    def make(s):
+        return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(14)), targets)
+
+    if not wrench.is_zero:
+        # the unloaded equilibrium with these lengths first (the start may be another one)
+        prob0 = _Problem(geom, turn, PlanarWrench(), rows, tuple(range(14)), targets)
+        u0 = _solve(prob0, u0)[0]
+    prob, u, it, resid, lam = _continuation(make, u0, wrench)
+    return _build(prob, u, it, resid)
+
+
+def solve_delta_fixed(lengths_m, delta_rad: float, wrench: PlanarWrench, geometry: SubsegmentGeometry | None = None,
+                      start: SubsegmentSolution | LoadedSubsegment | None = None) -> LoadedSubsegment:
+    """Like :func:`deflect` with the bending plane held at ``delta_rad`` (the Q_delta row dropped).
+
+    The result's ``q_delta_nm`` is the generalised force conjugate to delta that
+    holding it requires; used by the energy check and to show what holding delta does.
+    """
+    L = _check_lengths(lengths_m)
+    geom = geometry or SubsegmentGeometry()
+    if start is None:
+        start = deflect(L, PlanarWrench(), geom)
+    u0 = start.as_vector() if isinstance(start, LoadedSubsegment) else _u_from_unloaded(start)
+    u0[_C_D] = check_finite("delta_rad", delta_rad)
+    turn = start.turn_base if isinstance(start, LoadedSubsegment) else tuple(bool(v) for v in start.turning)
+    rows = _R_EQ + _R_COMP + (_R_LP,) + _R_LS
+    targets = np.zeros(13)
+    targets[10:13] = L
+
+    def make(s):
+        return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(13)), targets)
+
+    prob, u, it, resid, lam = _continuation(make, u0, wrench)
+    return _build(prob, u, it, resid)
+
+
+def _restore_at_alpha(alpha, unloaded: SubsegmentSolution, u_start, wrench, geom, res, turn):
+    """Eq. (23) with alpha and delta held: 12 unknowns, 11 rows, one redundancy."""
+    rows = _R_EQ + (_R_QD,) + _R_COMP + (_R_LP,)
+    targets = np.zeros(len(rows))
+    u0 = np.array(u_start, float)
+    if u0[_C_A] != alpha:  # moments scale with the bending angle (circular model)
+        u0[8:12] *= alpha / u0[_C_A]
+        u0[_C_A] = alpha
+
+    def make(s):
+        return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(12)), targets, res)
+
+    try:
+        return _continuation(make, u0, wrench)
+    except ConvergenceError:
+        if u_start[_C_A] == alpha:
+            raise
+    # start again from the unloaded solution at this angle
+    s_a = solve_subsegment(alpha, unloaded.delta_rad, geom, res, warm_start=unloaded)
+    return _continuation(make, _u_from_unloaded(s_a), wrench)
+
+
+def restore(alpha_rad: float, delta_rad: float, wrench: PlanarWrench, geometry: SubsegmentGeometry | None = None,
+            resolution: Resolution | None = None, target: str = "orientation",
+            unloaded: SubsegmentSolution | None = None) -> LoadedSubsegment:
+    """Secondary lengths that restore the unloaded tip orientation or position under ``wrench``.
+
+    The unloaded state is ``solve_subsegment(alpha_rad, delta_rad, geometry, resolution)``
+    (``resolution`` defaults to mode 2, as in the paper's Table 5); the restored
+    equilibrium keeps delta (Q_delta = 0 is then a condition on the loads).
+
+    ``target``:
+
+    * ``"orientation"`` (Eq. 40): alpha held; Eq. (23) resolves the one redundancy.
+    * ``"position"`` (Eq. 41 as the paper solves it): for each trial alpha the
+      loads solve Eq. (23) with alpha held; alpha is shot until T_py is the
+      unloaded one (T_px is then not restored).
+    * ``"position-exact"``: both tip coordinates restored with alpha free; the
+      loads are fully decided (no redundancy left for Eq. 23).
+
+    The restored lengths are the result's ``length_m``.  The solve starts from
+    the unloaded solution's loads, which keeps mode 2 on the paper's branch
+    (primary pushed).
+    """
+    if target not in TARGETS:
+        raise ParameterError("target", target, " | ".join(TARGETS))
+    geom = geometry or SubsegmentGeometry()
+    res = resolution or mode2(geom)
+    s0 = unloaded or solve_subsegment(alpha_rad, delta_rad, geom, res)
+    u0 = _u_from_unloaded(s0)
+    turn = tuple(bool(v) for v in s0.turning)
+    if target == "orientation":
+        prob, u, it, resid, lam = _restore_at_alpha(s0.alpha_rad, s0, u0, wrench, geom, res, turn)
+        return _build(prob, u, it, resid, lam)
+    tip0 = s0.tip_position_sps_m
+    if target == "position-exact":
+        rows = _R_EQ + (_R_QD,) + _R_COMP + (_R_LP,) + (_R_TX, _R_TY)
+        targets = np.zeros(len(rows))
+        targets[-2:] = tip0[:2]
+
+        def make(s):
+            return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(13)), targets)
+
+        prob, u, it, resid, lam = _continuation(make, u0, wrench)
+        return _build(prob, u, it, resid)
+    return _shoot_ty(s0, u0, tip0[1], wrench, geom, res, turn)
+
+
+#: Shooting on alpha for the paper's position restoration: |T_py - target| / L below this.
+SHOOT_TOL = 1e-13
+
+
+def _shoot_ty(s0, u0, ty_target, wrench, geom, res, turn) -> LoadedSubsegment:
+    """Secant iteration on alpha: T_py(alpha) = ty_target, the loads at each alpha from Eq. (23)."""
+    L = geom.length_m
+    a0 = s0.alpha_rad
+    prob, u, it_total, resid, lam = _restore_at_alpha(a0, s0, u0, wrench, geom, res, turn)
+    g0 = (_evaluate(u, geom, turn, prob.wrench, False)[0][_R_TY] - ty_target) / L
+    # first step from the circular estimate dT_py/dalpha ~ -(chord/2) cos(alpha/2)
+    a1 = a0 + g0 * L / (0.5 * float(s0.chord_m[3]) * math.cos(0.5 * a0))
+    a_prev, g_prev, u_prev = a0, g0, u
+    a_cur = a1
+    for k in range(40):
+        prob, u_cur, it, resid, lam = _restore_at_alpha(a_cur, s0, u_prev, wrench, geom, res, turn)
+        it_total += it
+        g_cur = (_evaluate(u_cur, geom, turn, prob.wrench, False)[0][_R_TY] - ty_target) / L
+        if abs(g_cur) < SHOOT_TOL:
+            return _build(prob, u_cur, it_total, max(resid, abs(g_cur)), lam)
+        if g_cur == g_prev:
+            break
+        a_next = a_cur - g_cur * (a_cur - a_prev) / (g_cur - g_prev)
+        a_prev, g_prev, u_prev = a_cur, g_cur, u_cur
+        a_cur = a_next
+    raise ConvergenceError("position restoration (shooting on alpha for T_py) did not converge",
+                           abs(g_cur), it_total, a_cur)
