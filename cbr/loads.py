@@ -61,6 +61,8 @@ __all__ = [
 
 #: Convergence tolerance on the scaled residual (max norm) of every loaded solve.
 LOADED_TOL = 1e-12
+#: A solve whose residual stops decreasing below this (ill-conditioned Jacobian) is converged.
+ROUNDING_TOL = 1e-10
 #: Tolerance on the scaled reduced gradient of Eq. (23) (restoration).
 OPTIMALITY_TOL = 1e-11
 #: A compressed backbone may carry at most this fraction of its clamped-clamped Euler load.
@@ -376,6 +378,7 @@ class _Problem:
 
     def residual(self, u, jacobian=True):
         rows, J = _evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
+        self.base_curvature = _base_curvature(u, rows, J, self.geom) if J is not None else None
         c = (rows[self.ri] - self.targets) / self.rs
         if not np.all(np.isfinite(c)):
             return None, None
@@ -385,6 +388,15 @@ class _Problem:
         if not np.all(np.isfinite(Js)):
             return None, None
         return c, Js
+
+    def predict_turn_base(self, du) -> tuple:
+        """turn_base flags at u + du from the linearised base curvature (continuity through theta'(0) = 0)."""
+        if self.base_curvature is None:
+            return self.turn_base
+        M0, dM0 = self.base_curvature
+        pred = M0 + dM0 @ du
+        tol = 1e-12 * max(float(np.abs(M0).max()), 1e-300)
+        return tuple(bool(pred[j] > 0.0) if abs(pred[j]) > tol else bool(self.turn_base[j]) for j in range(4))
 
     def objective(self, u):
         """Eq. (23) on the force magnitudes: value, gradient and Hessian in the scaled free variables."""
@@ -415,6 +427,50 @@ class _Problem:
         return val, grad[ci] * self.cs, H[np.ix_(ci, ci)] * np.outer(self.cs, self.cs)
 
 
+def _base_curvature(u, rows, J, geom):
+    """EI theta'(0) = m + (chord x g)_z of each backbone (4,) and its partials (4, 14).
+
+    The tangent turns back near the base (turn_base) exactly when it is positive;
+    where it vanishes both forms of the integrals agree, so the flag is switched
+    there, predicted along each Newton step from this linearisation.
+    """
+    alpha, delta = float(u[12]), float(u[13])
+    r = geom.pitch_radius_m
+    di = delta + BETA * np.arange(3)
+    cdi, sdi = np.cos(di), np.sin(di)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    C = _chords(u, rows, geom)
+    dC = np.empty((4, 2, 14))
+    dC[3] = J[14:16]
+    for i in range(3):
+        dC[i] = J[14:16] - J[4 + 2 * i:6 + 2 * i]
+        dC[i, 0, _C_A] -= r * ca * cdi[i]
+        dC[i, 1, _C_A] += r * cdi[i] * sa
+        dC[i, 0, _C_D] += r * sa * sdi[i]
+        dC[i, 1, _C_D] += r * sdi[i] * (ca - 1.0)
+    gx, gy = u[0:4], u[4:8]
+    M0 = u[8:12] + C[:, 0] * gy - C[:, 1] * gx
+    dM0 = gy[:, None] * dC[:, 0] - gx[:, None] * dC[:, 1]
+    for j in range(4):
+        dM0[j, 8 + j] += 1.0
+        dM0[j, 4 + j] += C[j, 0]
+        dM0[j, j] -= C[j, 1]
+    return M0, dM0
+
+
+def _chords(u, rows, geom) -> np.ndarray:
+    """(4, 2) base-to-tip vectors of the backbones from the evaluated rows (compatibility residuals included)."""
+    alpha, delta = float(u[12]), float(u[13])
+    r = geom.pitch_radius_m
+    tip = rows[14:16]
+    cdi = np.cos(delta + BETA * np.arange(3))
+    chords = np.empty((4, 2))
+    chords[3] = tip
+    chords[:3, 0] = tip[0] - rows[4:10:2] - r * math.sin(alpha) * cdi
+    chords[:3, 1] = tip[1] - rows[5:10:2] - r * cdi * (math.cos(alpha) - 1.0)
+    return chords
+
+
 def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     """Solve prob from u0; returns (u, iterations, residual, multipliers or None). Raises ConvergenceError."""
     u = np.array(u0, float)
@@ -425,6 +481,7 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     nrow, ncol = Js.shape
     d = ncol - nrow
     resid = float(np.abs(c).max())
+    resid_prev = np.inf
     lam = None
     for it in range(1, max_iter + 1):
         try:
@@ -459,12 +516,21 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 step = p + Z @ h
         except np.linalg.LinAlgError:
             raise ConvergenceError("singular Jacobian of the loaded problem", resid, it, float(u[12])) from None
-        if resid < LOADED_TOL and opt < OPTIMALITY_TOL and float(np.abs(step).max()) < 1e-9:
+        smax = float(np.abs(step).max())
+        if opt < OPTIMALITY_TOL and (
+            (resid < LOADED_TOL and smax < 1e-9)
+            or (resid < ROUNDING_TOL and it > 3 and resid >= 0.5 * resid_prev)  # stalled at rounding level
+        ):
             return u, it, resid, lam
+        resid_prev = resid
         t = 1.0
+        turn_now = prob.turn_base
+        bc_now = prob.base_curvature
         for _ in range(30):
             u_new = u.copy()
             u_new[ci] += t * step * cs
+            prob.base_curvature = bc_now
+            prob.turn_base = prob.predict_turn_base(u_new - u) if bc_now is not None else turn_now
             c_new, Js_new = prob.residual(u_new)
             if c_new is not None and (float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8) or t < 1e-3):
                 break
@@ -478,16 +544,8 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
 
 def _build(prob: _Problem, u, it, resid, lam=None) -> LoadedSubsegment:
     rows, _ = _evaluate(u, prob.geom, prob.turn_base, prob.wrench, jacobian=False)
-    # chords from the compatibility rows: chord_i = chord_p - (r sin a cos d_i, r cos d_i (cos a - 1))
     alpha, delta = float(u[12]), float(u[13])
-    r = prob.geom.pitch_radius_m
-    tip = rows[14:16]
-    cdi = np.cos(delta + BETA * np.arange(3))
-    chords = np.empty((4, 2))
-    # exact chords of each backbone (not via compatibility, which holds only at a solution)
-    chords[3] = tip
-    chords[:3, 0] = tip[0] - rows[4:10:2] - r * math.sin(alpha) * cdi
-    chords[:3, 1] = tip[1] - rows[5:10:2] - r * cdi * (math.cos(alpha) - 1.0)
+    chords = _chords(u, rows, prob.geom)
     lengths = np.concatenate([rows[11:14], [rows[10] + prob.geom.length_m]])
     sol = LoadedSubsegment(
         alpha_rad=alpha, delta_rad=delta,
@@ -515,33 +573,49 @@ def _u_from_unloaded(s: SubsegmentSolution) -> np.ndarray:
     return np.concatenate([f * np.cos(phi), f * np.sin(phi), s.m_nm, [s.alpha_rad, s.delta_rad]])
 
 
-def _continuation(make_problem, u0, wrench: PlanarWrench):
-    """Solve make_problem(load fraction) from u0 (the unloaded state), the full load first,
-    then in growing fractions of the load when that fails.  Returns (prob, u, it, resid, lam)."""
-    if wrench.is_zero:
-        prob = make_problem(1.0)
-        return (prob,) + _solve(prob, u0)
+#: A continuation step may change any bending or plane angle by at most this (rad);
+#: a larger change is a jump to another branch (snap-through) and the step is refused.
+MAX_ANGLE_STEP_RAD = math.radians(3.0)
+
+
+def _homotopy(make_problem, u0, fail):
+    """Solve make_problem(s) for s = 1 from u0 (the solution at s = 0): s = 1 at once, else in
+    growing fractions, refusing steps whose angles jump.  ``fail(s_done, exc)`` builds the error
+    raised when the steps become too small.  Returns (prob, u, iterations, residual, multipliers)."""
     s_done, u, it_total = 0.0, np.array(u0, float), 0
     step = 1.0
-    last = None
+    turn = None
     while True:
         s_next = min(1.0, s_done + step)
         prob = make_problem(s_next)
+        if turn is not None:
+            prob.turn_base = turn  # carried along: a turning point may have passed a base
         try:
-            # secant predictor would need two points; the previous solution is close enough
             u_new, it, resid, lam = _solve(prob, u)
+            jump = float(np.abs(u_new[12:14] - u[12:14]).max())
+            if jump > MAX_ANGLE_STEP_RAD:
+                raise ConvergenceError(f"angle jump of {jump:.3g} rad (another branch)", resid, it, float(u_new[12]))
         except ConvergenceError as exc:
-            last = exc
             step *= 0.5
             if step < _MIN_LOAD_STEP:
-                raise LoadLimitError(wrench.force_n, wrench.moment_nm, s_done, getattr(last, "residual", float("nan")),
-                                     it_total, float(u[12])) from None
+                raise fail(s_done, exc) from None
             continue
         it_total += it
-        s_done, u = s_next, u_new
+        s_done, u, turn = s_next, u_new, prob.turn_base
         if s_done >= 1.0:
             return prob, u, it_total, resid, lam
         step = min(2.0 * step, 1.0 - s_done)
+
+
+def _continuation(make_problem, u0, wrench: PlanarWrench):
+    """:func:`_homotopy` in the load fraction; LoadLimitError when it stalls."""
+    def fail(s_done, exc):
+        return LoadLimitError(wrench.force_n, wrench.moment_nm, s_done, getattr(exc, "residual", float("nan")),
+                              getattr(exc, "iterations", 0), exc.alpha_rad)
+    if wrench.is_zero:
+        prob = make_problem(1.0)
+        return (prob,) + _solve(prob, u0)
+    return _homotopy(make_problem, u0, fail)
 
 
 # ---------------------------------------------------------------------------
@@ -597,15 +671,33 @@ def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentG
     rows = _R_EQ + (_R_QD,) + _R_COMP + (_R_LP,) + _R_LS
     targets = np.zeros(14)
     targets[11:14] = L
+    start_wrench = PlanarWrench() if isinstance(start, SubsegmentSolution) else start.wrench
+    L_start = _evaluate(u0, geom, turn, start_wrench, jacobian=False)[0][11:14]
+    if not np.array_equal(L_start, L):
+        # the equilibrium with these lengths under the start's load first: a homotopy in the lengths
+        def make_l(s):
+            t = targets.copy()
+            t[11:14] = L_start + s * (L - L_start)
+            return _Problem(geom, turn, start_wrench, rows, tuple(range(14)), t)
+
+        def fail_l(s_done, exc):
+            return ConvergenceError(f"forward kinematics: lengths followed up to {100 * s_done:.3g} % of the way "
+                                    f"from the start to {tuple(L)} m", getattr(exc, "residual", float("nan")),
+                                    getattr(exc, "iterations", 0), exc.alpha_rad)
+
+        u0 = _homotopy(make_l, u0, fail_l)[1]
 
     def make(s):
-        return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(14)), targets)
+        w = start_wrench.scaled(1.0 - s)
+        w = PlanarWrench((w.force_n[0] + s * wrench.force_n[0], w.force_n[1] + s * wrench.force_n[1]),
+                         w.moment_nm + s * wrench.moment_nm)
+        return _Problem(geom, turn, w, rows, tuple(range(14)), targets)
 
-    if not wrench.is_zero:
-        # the unloaded equilibrium with these lengths first (the start may be another one)
-        prob0 = _Problem(geom, turn, PlanarWrench(), rows, tuple(range(14)), targets)
-        u0 = _solve(prob0, u0)[0]
-    prob, u, it, resid, lam = _continuation(make, u0, wrench)
+    if start_wrench == wrench:
+        prob = make(1.0)
+        u, it, resid, lam = _solve(prob, u0)
+    else:
+        prob, u, it, resid, lam = _continuation(make, u0, wrench)
     return _build(prob, u, it, resid)
 
 
