@@ -1,13 +1,109 @@
-"""Command line of the telemanipulation pipeline (not built yet)."""
+"""Command line of the telemanipulation pipeline: ``teleop master|slave|plant|record|session``.
+
+Every node is ``run_<node>(zenoh_config, key_prefix, options, stop)``; the
+options of each come from its ``add_<node>_args`` / ``options_from_args``
+plus the shared transport options (:func:`teleop.transport.add_transport_args`).
+Errors print one line on stderr and exit with status 2; SIGINT stops a node
+cleanly (status 0).  When a node exits it prints one line
+``TELEOP_RESULT {json}`` on stdout (used by ``teleop session``).
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
+
+from cbr.errors import CbrError
+
+__all__ = ["main"]
+
+
+def _result(d: dict) -> None:
+    from .session import RESULT_PREFIX
+    pub = d.get("published", {})
+    d["published_total"] = sum(pub.values()) if isinstance(pub, dict) else int(pub)
+    print(RESULT_PREFIX + json.dumps(d, default=str), flush=True)
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import master, plant, slave
+    from .transport import add_transport_args
+    p = argparse.ArgumentParser(prog="teleop", description="master-slave telemanipulation over zenoh")
+    sub = p.add_subparsers(dest="command", required=True)
+    pm = sub.add_parser("master", help="operator input device at 500 Hz")
+    master.add_master_args(pm)
+    add_transport_args(pm)
+    ps = sub.add_parser("slave", help="slave controller at 1 kHz")
+    slave.add_slave_args(ps)
+    add_transport_args(ps)
+    pp = sub.add_parser("plant", help="simulated robot (exact model) at 1 kHz, tracker at 60 Hz")
+    plant.add_plant_args(pp)
+    add_transport_args(pp)
+    pr = sub.add_parser("record", help="write every topic of a robot to an MCAP file")
+    pr.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    pr.add_argument("--out", required=True, metavar="PATH.mcap")
+    add_transport_args(pr)
+    pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
+    pe.add_argument("--seconds", type=float, default=10.0)
+    pe.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE")
+    pe.add_argument("--uncalibrated", action="store_true")
+    pe.add_argument("--record", metavar="PATH.mcap", help="record every topic to this MCAP file")
+    pe.add_argument("--summary-json", metavar="PATH", help="write the summary as JSON")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("teleop: the telemanipulation pipeline is not built yet; see README.md", file=sys.stderr)
-    return 2
+    p = _parser()
+    a = p.parse_args(argv)
+    from .clock import StopFlag, realtime_setup
+    from .transport import config_from_args
+    stop = StopFlag()
+    if a.command in ("master", "slave", "plant"):
+        realtime_setup()
+    try:
+        if a.command == "master":
+            from .master import options_from_args, run_master
+            o = options_from_args(a)
+            _result(run_master(config_from_args(a, "master"), None, o, stop))
+        elif a.command == "slave":
+            from .slave import options_from_args, run_slave
+            o = options_from_args(a)
+            _result(run_slave(config_from_args(a, "slave"), None, o, stop))
+        elif a.command == "plant":
+            from .plant import options_from_args, run_plant
+            o = options_from_args(a)
+            _result(run_plant(config_from_args(a, "plant"), None, o, stop))
+        elif a.command == "record":
+            from .recorder import run_recorder
+            _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop))
+        elif a.command == "session":
+            from .session import SessionOptions, format_summary, run_session
+            if not (0 < a.seconds <= 86400):
+                print(f"teleop session: error: --seconds {a.seconds}: expected 0 < seconds <= 86400", file=sys.stderr)
+                return 2
+            if a.master == "keyboard":
+                print("teleop session: error: --master keyboard needs the master in this terminal; run "
+                      "`teleop master --master keyboard` next to `teleop session`'s slave and plant", file=sys.stderr)
+                return 2
+            o = SessionOptions(seconds=a.seconds, robot_file=a.robot, master=a.master, uncalibrated=a.uncalibrated,
+                               record=a.record, summary_json=a.summary_json)
+            s = run_session(o, stop)
+            print(format_summary(s))
+            if a.summary_json:
+                with open(a.summary_json, "w") as fh:
+                    json.dump(s, fh, indent=2, default=str)
+            bad = [n for n, c in s["exit_codes"].items() if c != 0]
+            if bad:
+                print(f"teleop session: {', '.join(bad)} exited with errors", file=sys.stderr)
+                return 1
+    except CbrError as exc:
+        print(f"teleop {a.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    return 0
 
 
 if __name__ == "__main__":

@@ -19,12 +19,38 @@ import time
 
 import numpy as np
 
-__all__ = ["SPIN_MARGIN_NS", "RateLoop", "Histogram", "StopFlag"]
+__all__ = ["SPIN_MARGIN_NS", "RateLoop", "Histogram", "StopFlag", "realtime_setup"]
 
 #: Sleep until this long before the deadline, then spin (ns).
 SPIN_MARGIN_NS = 200_000
 #: A tick this many periods late re-bases the schedule.
 MAX_CATCH_UP = 5
+
+
+#: GIL switch interval for the node processes (s): a zenoh callback waits at most this long for the loop thread.
+SWITCH_INTERVAL_S = 1e-4
+#: Timer slack of the node processes (ns); Linux's default 50 us makes every sleep wake up to 50 us late.
+TIMER_SLACK_NS = 1000
+_PR_SET_TIMERSLACK = 29
+
+
+def realtime_setup() -> dict:
+    """Best effort, unprivileged: small timer slack (Linux prctl) and a short GIL switch interval.
+
+    Returns what was applied.  Nothing here needs root; real-time scheduling is not attempted.
+    """
+    import sys
+    applied = {"switch_interval_s": SWITCH_INTERVAL_S, "timer_slack_ns": None}
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(_PR_SET_TIMERSLACK, TIMER_SLACK_NS, 0, 0, 0) == 0:
+                applied["timer_slack_ns"] = TIMER_SLACK_NS
+        except (OSError, AttributeError):
+            pass
+    return applied
 
 
 class Histogram:
@@ -86,6 +112,7 @@ class RateLoop:
             now = time.monotonic_ns()
             if now >= d:
                 break
+            time.sleep(0)  # releases the GIL: zenoh's callbacks run during the spin
         if now - d > MAX_CATCH_UP * self.period_ns:
             self.rebases += 1
             self.deadline = now + self.period_ns

@@ -173,6 +173,16 @@ class Node:
                                                                  congestion_control=cc)
         self.published.setdefault(topic, 0)
 
+    def wait_matched(self, topic: str, timeout_s: float, stop=None) -> bool:
+        """Wait until ``topic``'s publisher has a matching subscriber (or the timeout / stop)."""
+        pub = self._publishers[topic]
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and not (stop is not None and stop.is_set()):
+            if pub.matching_status.matching:
+                return True
+            time.sleep(0.01)
+        return False
+
     def publish(self, topic: str, payload: bytes) -> None:
         pub = self._publishers.get(topic)
         if pub is None:

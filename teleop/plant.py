@@ -1,0 +1,348 @@
+"""The plant: a simulated robot executing q at 1 kHz, with the exact model as its truth.
+
+What it does per tick: rate-limits every actuator toward the latest command
+(``ACTUATOR_RATE_M_S``), turns the applied q into the true bending vectors,
+publishes the state (q, b, tip pose) at 1 kHz and, every 1/60 s, a tracker
+measurement of the tip pose with seeded Gaussian noise
+(``TRACKER_POSITION_SIGMA_M``, ``TRACKER_ANGLE_SIGMA_RAD``).
+
+The true robot
+--------------
+Segment k's own actuation (q minus the geometric pass-through of the proximal
+segments' true bends) is divided by the plant's calibration ``kappa`` (the
+robot description's ``[segments.plant]``, default its ``calibration``: the
+paper's kappa = 1.169 for the 7.5 mm robot) and inverted through the
+**exact** model (elliptic integrals, mode 1): the bend whose exact q is
+closest (least squares in the circular model's coordinates) to it.  A
+controller using kappa = 1 (``--uncalibrated``) therefore under-bends by
+about 1/1.169.  The tip pose is the primary's arc (exact in mode 1 for equal
+subsegment lengths).  A segment the exact model cannot solve (non-standard
+angular positions) uses the circular model with the plant calibration,
+announced on stderr.  No tip load yet.
+
+Keeping the rate (``ExactInverse``)
+-----------------------------------
+One exact solve costs 1-20 ms (measured: ~1 ms at small bends, 14-20 ms near
+50-70 deg), far beyond a 1 ms tick, so the plant never solves in the loop:
+
+1. by the robot's symmetry (secondaries at 0/120/240 deg; verified in
+   tests) ``q_j(theta, delta) = g(theta, delta + sigma_j)`` with ``g`` even
+   in delta, so exact solves for ``delta`` in [0, 60] deg only
+   (``TABLE_THETA_STEP_RAD`` x ``TABLE_DELTA_STEP_RAD``) give ``g`` on the
+   whole circle;
+2. ``g`` is interpolated by a bicubic spline (periodic in delta);
+3. the forward map ``c(b) = pinv(J_q) q_exact(b)`` is sampled on a fine polar
+   grid and inverted onto a regular Cartesian grid of ``c``
+   (``INVERSE_GRID_N`` squared nodes, scattered linear interpolation);
+4. per tick: one bilinear interpolation per segment (a few microseconds).
+
+The table is cached under ``$XDG_CACHE_HOME/cbr`` (default ``~/.cache/cbr``)
+keyed by the geometry.  Beyond the table (the bend limit or the fold of the
+mode-1 branch, whichever is smaller) the bend is clamped to its edge.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import cbr
+from cbr.circular import STANDARD_ANGULAR_POSITIONS_RAD
+from cbr.errors import ConvergenceError
+
+from . import messages as msg
+from .clock import RateLoop, StopFlag
+from .errors import DecodeError
+from .geometry import quat_from_matrix, matrix_from_rotvec, matmul3
+from .transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
+
+__all__ = ["ExactInverse", "TruePlant", "PlantOptions", "run_plant", "add_plant_args", "options_from_args",
+           "ACTUATOR_RATE_M_S", "TRACKER_RATE_HZ"]
+
+PLANT_RATE_HZ = 1000.0
+TRACKER_RATE_HZ = 60.0
+ACTUATOR_RATE_M_S = 0.020
+TRACKER_POSITION_SIGMA_M = 0.1e-3
+TRACKER_ANGLE_SIGMA_RAD = math.radians(0.2)
+TABLE_THETA_STEP_RAD = math.radians(5.0)
+TABLE_DELTA_STEP_RAD = math.radians(10.0)
+INVERSE_GRID_N = 121
+TABLE_VERSION = 1
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cbr"
+
+
+class ExactInverse:
+    """Bend of one exact segment from its own actuation q (3,), by table (see the module docstring)."""
+
+    def __init__(self, segment: cbr.ExactSegment, max_bending_rad: float, cache: bool = True):
+        self.segment = segment
+        xy = np.asarray(segment.secondary_xy_m)
+        self.Jq = np.stack([-xy[:, 0], xy[:, 1]], axis=1)  # circular kappa = 1, (3, 2)
+        self.P = np.linalg.pinv(self.Jq)  # (2, 3): c = P q
+        key = hashlib.sha1(repr((TABLE_VERSION, segment.geometry, max_bending_rad, TABLE_THETA_STEP_RAD,
+                                 TABLE_DELTA_STEP_RAD, INVERSE_GRID_N)).encode()).hexdigest()[:16]
+        path = _cache_dir() / f"plant-exact-{key}.npz"
+        self.build_s = 0.0
+        self.from_cache = False
+        if cache and path.is_file():
+            try:
+                d = np.load(path)
+                self.thetas, self.g, self.cmax, self.grid = d["thetas"], d["g"], float(d["cmax"]), d["grid"]
+                self.theta_max = float(self.thetas[-1])
+                self.from_cache = True
+            except (OSError, KeyError, ValueError):
+                self.from_cache = False
+        if not self.from_cache:
+            t0 = time.perf_counter()
+            self._build(max_bending_rad)
+            self.build_s = time.perf_counter() - t0
+            if cache:
+                try:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(".tmp.npz")
+                    np.savez(tmp, thetas=self.thetas, g=self.g, cmax=self.cmax, grid=self.grid)
+                    os.replace(tmp, path)
+                except OSError:
+                    pass
+        self.n = self.grid.shape[0]
+        self.h = 2.0 * self.cmax / (self.n - 1)
+        self._grid = self.grid.tolist()
+        self._P = self.P.tolist()
+
+    # ---- table construction
+    def _build(self, max_bending_rad: float) -> None:
+        from scipy.interpolate import LinearNDInterpolator, RectBivariateSpline
+        n_th = int(math.ceil(max_bending_rad / TABLE_THETA_STEP_RAD)) + 1
+        thetas = np.linspace(0.0, max_bending_rad, n_th)
+        n_ds = int(round((math.pi / 3) / TABLE_DELTA_STEP_RAD)) + 1
+        ds = np.linspace(0.0, math.pi / 3, n_ds)
+        nd = 6 * (n_ds - 1)
+        deltas = np.arange(nd) * (2.0 * math.pi / nd)  # [0, 2 pi)
+        g = np.zeros((n_th, nd))
+        ok_rows = 1
+        sig = STANDARD_ANGULAR_POSITIONS_RAD
+        for i, th in enumerate(thetas[1:], start=1):
+            row = np.full(nd, np.nan)
+            try:
+                for d in ds:
+                    q = self.segment.q_m((th * math.cos(d), th * math.sin(d)))
+                    for j in range(3):
+                        for dd in (d + sig[j], -(d + sig[j])):
+                            row[int(round((dd % (2 * math.pi)) / (2 * math.pi / nd))) % nd] = q[j]
+            except ConvergenceError:
+                break  # the mode-1 branch folds: the table ends at the previous row
+            if np.any(np.isnan(row)):
+                raise RuntimeError("symmetric fill left a hole in the exact table")  # a bug, not a user error
+            g[i] = row
+            ok_rows = i + 1
+        self.thetas, self.g = thetas[:ok_rows], g[:ok_rows]
+        self.theta_max = float(self.thetas[-1])
+        # periodic spline in delta: pad 3 on each side
+        pad = 3
+        dpad = np.concatenate([deltas[-pad:] - 2 * math.pi, deltas, deltas[:pad] + 2 * math.pi])
+        gpad = np.concatenate([self.g[:, -pad:], self.g, self.g[:, :pad]], axis=1)
+        spl = RectBivariateSpline(self.thetas, dpad, gpad, kx=min(3, len(self.thetas) - 1), ky=3)
+        # forward map on a fine polar grid
+        tf = np.linspace(0.0, self.theta_max, 4 * len(self.thetas))
+        df = np.linspace(0.0, 2 * math.pi, 4 * nd, endpoint=False)
+        T, D = np.meshgrid(tf, df, indexing="ij")
+        qs = np.stack([spl.ev(T.ravel(), ((D.ravel() + s) % (2 * math.pi))) for s in sig], axis=1)
+        c = qs @ self.P.T
+        b = np.stack([T.ravel() * np.cos(D.ravel()), T.ravel() * np.sin(D.ravel())], axis=1)
+        self.cmax = float(np.max(np.abs(c))) * 1.02
+        ax = np.linspace(-self.cmax, self.cmax, INVERSE_GRID_N)
+        CX, CY = np.meshgrid(ax, ax, indexing="ij")
+        interp = LinearNDInterpolator(c, b)
+        grid = interp(CX, CY)  # (N, N, 2), NaN outside the reachable set
+        # outside: the bend on the boundary in the same direction
+        bad = np.isnan(grid[..., 0])
+        if np.any(bad):
+            ang = np.arctan2(CY[bad], CX[bad])
+            rim = np.stack([self.theta_max * np.cos(ang), self.theta_max * np.sin(ang)], axis=1)
+            grid[bad] = rim
+        self.grid = grid
+        self._spline = spl
+
+    # ---- runtime
+    def bend(self, q_own) -> tuple[float, float]:
+        """True bending vector (rad) for the segment's own (calibration-corrected) actuation q (3,), m."""
+        P = self._P
+        cx = P[0][0] * q_own[0] + P[0][1] * q_own[1] + P[0][2] * q_own[2]
+        cy = P[1][0] * q_own[0] + P[1][1] * q_own[1] + P[1][2] * q_own[2]
+        fx = (cx + self.cmax) / self.h
+        fy = (cy + self.cmax) / self.h
+        n1 = self.n - 1
+        fx = 0.0 if fx < 0.0 else (n1 - 1e-9 if fx > n1 - 1e-9 else fx)
+        fy = 0.0 if fy < 0.0 else (n1 - 1e-9 if fy > n1 - 1e-9 else fy)
+        i, j = int(fx), int(fy)
+        ax, ay = fx - i, fy - j
+        G = self._grid
+        g00, g01, g10, g11 = G[i][j], G[i][j + 1], G[i + 1][j], G[i + 1][j + 1]
+        u = (1 - ax) * ((1 - ay) * g00[0] + ay * g01[0]) + ax * ((1 - ay) * g10[0] + ay * g11[0])
+        v = (1 - ax) * ((1 - ay) * g00[1] + ay * g01[1]) + ax * ((1 - ay) * g10[1] + ay * g11[1])
+        th = math.hypot(u, v)
+        if th > self.theta_max:
+            u, v = u * self.theta_max / th, v * self.theta_max / th
+        return u, v
+
+
+@dataclass
+class PlantOptions:
+    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    rate_hz: float = PLANT_RATE_HZ
+    tracker_rate_hz: float = TRACKER_RATE_HZ
+    actuator_rate_m_s: float = ACTUATOR_RATE_M_S
+    kappa: float | None = None  # override of the description's plant calibration
+    seed: int = 0
+    model: str = "exact"
+    seconds: float | None = None
+
+
+class TruePlant:
+    """The simulated robot without transport: ``step(q_cmd, dt)`` -> applied q, true b, tip pose."""
+
+    def __init__(self, desc: cbr.robot.RobotDescription, opts: PlantOptions, log=sys.stderr):
+        self.desc = desc
+        self.K = len(desc.segments)
+        self.circ = desc.build("circular", plant=True)  # geometry (pose), pass-through coupling
+        self.kappas = [opts.kappa if opts.kappa is not None else s.plant_calibration.kappa for s in desc.segments]
+        self.inverses: list[ExactInverse | None] = []
+        for k, s in enumerate(desc.segments):
+            inv = None
+            if opts.model == "exact":
+                try:
+                    ex = desc.build("exact", plant=True).segments[k] if self.K == 1 else _exact_segment(desc, k)
+                    inv = ExactInverse(ex, s.limits.max_bending_rad)
+                    print(f"plant: segment {k}: exact table, bend <= {math.degrees(inv.theta_max):.1f} deg, "
+                          + ("from cache" if inv.from_cache else f"built in {inv.build_s:.2f} s"), file=log)
+                except cbr.ParameterError as exc:
+                    print(f"plant: segment {k}: exact model unavailable ({exc}); circular model instead", file=log)
+            self.inverses.append(inv)
+        xy = [seg.secondary_xy_m for seg in self.circ.segments]
+        self.pinv = [np.linalg.pinv(np.stack([-np.asarray(x)[:, 0], np.asarray(x)[:, 1]], axis=1)).tolist() for x in xy]
+        self.xy = xy
+        self.max_bend = [s.limits.max_bending_rad for s in desc.segments]
+        self.q = [0.0] * (3 * self.K)
+        self.rate = opts.actuator_rate_m_s
+
+    def step(self, q_cmd, dt: float):
+        lim = self.rate * dt
+        q = [qa + max(-lim, min(lim, qc - qa)) for qa, qc in zip(self.q, q_cmd)]
+        self.q = q
+        b = self.bending(q)
+        p, R, _ = self.circ.tip_pose_and_jacobian_fast([(b[2 * k], b[2 * k + 1]) for k in range(self.K)])
+        return q, b, p, R
+
+    def bending(self, q):
+        b: list[float] = []
+        for k in range(self.K):
+            own = []
+            for i, (x, y) in enumerate(self.xy[k]):
+                pt = 0.0
+                for j in range(k):
+                    pt += -(x * b[2 * j] - y * b[2 * j + 1])
+                own.append((q[3 * k + i] - pt) / self.kappas[k])
+            inv = self.inverses[k]
+            if inv is not None:
+                u, v = inv.bend(own)
+            else:
+                P = self.pinv[k]
+                u = P[0][0] * own[0] + P[0][1] * own[1] + P[0][2] * own[2]
+                v = P[1][0] * own[0] + P[1][1] * own[1] + P[1][2] * own[2]
+                th = math.hypot(u, v)
+                if th > self.max_bend[k]:
+                    u, v = u * self.max_bend[k] / th, v * self.max_bend[k] / th
+            b += [u, v]
+        return b
+
+
+def _exact_segment(desc, k: int):
+    s = desc.segments[k]
+    g = cbr.SegmentGeometry(s.geometry.subsegment_lengths_m, s.plant_pitch_radius_m, s.geometry.tubes)
+    return cbr.make_segment("exact", g, s.angular_positions_rad)
+
+
+def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> dict:
+    desc = cbr.load_robot(o.robot_file)
+    prefix = prefix or key_prefix(desc.name)
+    plant = TruePlant(desc, o)
+    rng = np.random.default_rng(o.seed)
+    node = Node(open_session(config), prefix, "plant")
+    node.declare(TOPIC_STATE)
+    node.declare(TOPIC_TRACKER)
+    invalid = msg.InvalidCounter()
+    latest = {"cmd": None}
+
+    def on_cmd(payload: bytes, t_rx: int) -> None:
+        try:
+            c = msg.decode_command(payload)
+        except DecodeError as e:
+            invalid.add(e)
+            return
+        if len(c.values) == 3 * plant.K:
+            latest["cmd"] = c
+        else:
+            invalid.add(DecodeError("size", f"{len(c.values)} actuators, expected {3 * plant.K}"))
+
+    node.subscribe(TOPIC_Q_CMD, on_cmd)
+    loop = RateLoop(int(round(1e9 / o.rate_hz)))
+    dt = 1.0 / o.rate_hz
+    tracker_period_ns = int(round(1e9 / o.tracker_rate_hz))
+    next_tracker = 0
+    seq_s = seq_t = 0
+    end_ns = None if o.seconds is None else time.monotonic_ns() + int(o.seconds * 1e9)
+    try:
+        while not stop.is_set():
+            now = loop.wait()
+            if end_ns is not None and now >= end_ns:
+                break
+            c = latest["cmd"]
+            q_cmd = c.values if c is not None else plant.q
+            q, b, p, R = plant.step(q_cmd, dt)
+            quat = quat_from_matrix(R)
+            node.publish(TOPIC_STATE, msg.encode_state(seq_s, time.monotonic_ns(), c.seq if c else 0, q, b, p, quat))
+            seq_s += 1
+            if now >= next_tracker:
+                next_tracker = now + tracker_period_ns if next_tracker == 0 else next_tracker + tracker_period_ns
+                n = rng.normal(size=6)
+                pm = tuple(p[i] + TRACKER_POSITION_SIGMA_M * n[i] for i in range(3))
+                Rm = matmul3(matrix_from_rotvec(tuple(TRACKER_ANGLE_SIGMA_RAD * n[3 + i] for i in range(3))), R)
+                node.publish(TOPIC_TRACKER, msg.encode_tracker(seq_t, time.monotonic_ns(), now, pm, quat_from_matrix(Rm)))
+                seq_t += 1
+            loop.done()
+    finally:
+        node.close()
+    return {"published": dict(node.published), "invalid": dict(invalid.by_reason), "loop": loop.stats()}
+
+
+def add_plant_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    p.add_argument("--rate-hz", type=float, default=PLANT_RATE_HZ)
+    p.add_argument("--kappa", type=float, default=None, help="true calibration kappa (default: the description's plant)")
+    p.add_argument("--actuator-rate-mm-s", type=float, default=ACTUATOR_RATE_M_S * 1e3)
+    p.add_argument("--model", choices=("exact", "circular"), default="exact", help="the true robot's model")
+    p.add_argument("--seed", type=int, default=0, help="tracker noise seed")
+    p.add_argument("--seconds", type=float, default=None)
+
+
+def options_from_args(a: argparse.Namespace) -> PlantOptions:
+    from .errors import ConfigError
+    if not (0 < a.rate_hz <= 10_000):
+        raise ConfigError(f"--rate-hz {a.rate_hz}: expected 0 < rate <= 10000")
+    if a.kappa is not None and not (0 < a.kappa <= 10):
+        raise ConfigError(f"--kappa {a.kappa}: expected 0 < kappa <= 10")
+    if not (a.actuator_rate_mm_s > 0):
+        raise ConfigError(f"--actuator-rate-mm-s {a.actuator_rate_mm_s}: expected > 0")
+    return PlantOptions(a.robot, a.rate_hz, TRACKER_RATE_HZ, a.actuator_rate_mm_s * 1e-3, a.kappa, a.seed, a.model,
+                        a.seconds)

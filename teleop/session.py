@@ -1,0 +1,307 @@
+"""``teleop session``: master, slave and plant (and the logger) as separate processes, a monitor, a summary.
+
+The session process allocates a free loopback port per node, starts every
+node with ``--listen`` its own port and ``--connect`` the others' (a full
+mesh, multicast scouting off), waits until the slave and the plant are up,
+starts the master, lets it run ``seconds``, sends SIGINT to every node and
+waits ``STOP_TIMEOUT_S`` for each (then kills it, and says so).
+
+It watches the traffic itself (:class:`Monitor`, subscribed to
+``cbr/<robot>/**``): master-to-command latency (the slave's send stamp of the
+first command that used a master sample minus the master's send stamp of the
+sample, both CLOCK_MONOTONIC of this machine), tip tracking error of the
+plant's true tip and of the tracker against the operator's scaled target
+while FOLLOWING, invalid and dropped messages (sequence gaps).  Loop timing
+comes from the slave's final status, per-node counts from the JSON line each
+node prints when it exits (``RESULT_PREFIX``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import cbr
+
+from . import messages as msg
+from .clock import StopFlag
+from .errors import DecodeError, TeleopError
+from .geometry import matmul3, matrix_from_quat, rotation_angle, transpose3
+from .slave import State
+from .transport import (TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, TOPIC_TRACKER, TOPICS, Node,
+                        free_port, key_prefix, loopback_endpoint, make_config, open_session)
+
+__all__ = ["RESULT_PREFIX", "STOP_TIMEOUT_S", "SessionOptions", "Monitor", "run_session", "format_summary"]
+
+RESULT_PREFIX = "TELEOP_RESULT "
+STOP_TIMEOUT_S = 2.0
+READY_TIMEOUT_S = 30.0
+
+
+@dataclass
+class SessionOptions:
+    seconds: float = 10.0
+    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    master: str = "circle"
+    uncalibrated: bool = False
+    record: str | None = None
+    summary_json: str | None = None
+    extra_master_args: list = field(default_factory=list)
+    extra_slave_args: list = field(default_factory=list)
+    extra_plant_args: list = field(default_factory=list)
+
+
+def _tilt(R) -> float:
+    return math.acos(max(-1.0, min(1.0, R[2][2])))
+
+
+class Monitor:
+    """Subscribes to every topic of the robot and accumulates what the summary needs."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.lock = threading.Lock()
+        self.invalid = msg.InvalidCounter()
+        self.received: dict[str, int] = {t: 0 for t in TOPICS}
+        self.seq_range: dict[str, list[int]] = {}
+        self.latency_ns: list[int] = []
+        self._last_mseq = -1
+        self._target = None
+        self.err_p: list[float] = []
+        self.err_a: list[float] = []
+        self.err_bend: list[float] = []
+        self.trk_p: list[float] = []
+        self.trk_a: list[float] = []
+        self.status: msg.SlaveStatus | None = None
+        self.final_status: msg.SlaveStatus | None = None
+        self.states_seen: list[str] = []
+        self.plant_seen = self.slave_seen = False
+        node.subscribe_keys("**", self._on)
+
+    def _seq(self, topic: str, seq: int) -> None:
+        r = self.seq_range.get(topic)
+        if r is None:
+            self.seq_range[topic] = [seq, seq]
+        else:
+            r[0], r[1] = min(r[0], seq), max(r[1], seq)
+
+    def _on(self, key: str, payload: bytes, t_rx: int) -> None:
+        topic = key[len(self.node.prefix) + 1:]
+        try:
+            with self.lock:
+                if topic in self.received:
+                    self.received[topic] += 1
+                if topic == TOPIC_Q_CMD:
+                    c = msg.decode_command(payload)
+                    self._seq(topic, c.seq)
+                    if c.state == State.FOLLOWING and c.master_seq != self._last_mseq:
+                        self.latency_ns.append(c.t_send_ns - c.master_t_send_ns)
+                    self._last_mseq = c.master_seq
+                    self._target = (c.target_position_m, matrix_from_quat(c.target_quaternion)) \
+                        if c.state == State.FOLLOWING else None
+                elif topic == TOPIC_STATE:
+                    s = msg.decode_state(payload)
+                    self._seq(topic, s.seq)
+                    self.plant_seen = True
+                    if self._target is not None:
+                        tp, tR = self._target
+                        R = matrix_from_quat(s.tip_quaternion)
+                        self.err_p.append(math.dist(tp, s.tip_position_m))
+                        self.err_a.append(rotation_angle(matmul3(tR, transpose3(R))))
+                        self.err_bend.append(abs(_tilt(tR) - _tilt(R)))
+                elif topic == TOPIC_TRACKER:
+                    m = msg.decode_tracker(payload)
+                    self._seq(topic, m.seq)
+                    if self._target is not None:
+                        tp, tR = self._target
+                        self.trk_p.append(math.dist(tp, m.position_m))
+                        self.trk_a.append(rotation_angle(matmul3(tR, transpose3(matrix_from_quat(m.quaternion)))))
+                elif topic == TOPIC_MASTER:
+                    self._seq(topic, msg.decode_master(payload).seq)
+                elif topic == TOPIC_STATUS:
+                    st = msg.decode_status(payload)
+                    self._seq(topic, st.seq)
+                    self.slave_seen = True
+                    self.status = st
+                    if not self.states_seen or self.states_seen[-1] != st.state:
+                        self.states_seen.append(st.state)
+                    if st.body.get("final"):
+                        self.final_status = st
+                else:
+                    msg.peek_header(payload)
+        except DecodeError as e:
+            self.invalid.add(e)
+
+    def dropped(self) -> dict[str, int]:
+        with self.lock:
+            return {t: (r[1] - r[0] + 1) - self.received[t] for t, r in self.seq_range.items()}
+
+
+def _rms(v: list[float]) -> float:
+    return float(math.sqrt(np.mean(np.square(v)))) if v else float("nan")
+
+
+def _pct_us(v: list[int], p: float) -> float:
+    return float(np.percentile(np.asarray(v) / 1e3, p)) if v else float("nan")
+
+
+def _node_cmd(node: str, args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "teleop.cli", node] + args
+
+
+def _parse_result(out: str) -> dict:
+    for line in reversed(out.splitlines()):
+        if line.startswith(RESULT_PREFIX):
+            try:
+                return json.loads(line[len(RESULT_PREFIX):])
+            except ValueError:
+                return {}
+    return {}
+
+
+def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
+    """Run a session; returns the summary dict (see :func:`format_summary`)."""
+    desc = cbr.load_robot(o.robot_file)
+    prefix = key_prefix(desc.name)
+    names = ["monitor", "plant", "slave", "master"] + (["logger"] if o.record else [])
+    ports = {n: free_port() for n in names}
+
+    def endpoints(me: str) -> list[str]:
+        out = ["--listen", loopback_endpoint(ports[me])]
+        for n in names:
+            if n != me:
+                out += ["--connect", loopback_endpoint(ports[n])]
+        return out
+
+    cfg = make_config([loopback_endpoint(ports["monitor"])],
+                      [loopback_endpoint(ports[n]) for n in names if n != "monitor"])
+    node = Node(open_session(cfg), prefix, "monitor")
+    mon = Monitor(node)
+    procs: dict[str, subprocess.Popen] = {}
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+
+    def start(name: str, args: list[str]) -> None:
+        procs[name] = subprocess.Popen(_node_cmd(name if name != "logger" else "record", args + endpoints(name)),
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+    stop_times: dict[str, float] = {}
+    outputs: dict[str, tuple[str, str]] = {}
+    try:
+        if o.record:
+            start("logger", ["--robot", o.robot_file, "--out", o.record])
+        start("plant", ["--robot", o.robot_file] + o.extra_plant_args)
+        start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else []) + o.extra_slave_args)
+        t_wait = time.monotonic()
+        while not (mon.plant_seen and mon.slave_seen):
+            if stop.wait(0.05):
+                break
+            for n, p in procs.items():
+                if p.poll() is not None:
+                    raise TeleopError(f"{n} exited early with status {p.returncode}: {p.stderr.read().strip()[-500:]}")
+            if time.monotonic() - t_wait > READY_TIMEOUT_S:
+                raise TeleopError(f"slave/plant not up within {READY_TIMEOUT_S:g} s")
+        start("master", ["--robot", o.robot_file, "--master", o.master] + o.extra_master_args)
+        t_end = time.monotonic() + o.seconds
+        while time.monotonic() < t_end and not stop.is_set():
+            stop.wait(min(0.1, max(0.0, t_end - time.monotonic())))
+            for n, p in procs.items():
+                if p.poll() is not None and n != "master":
+                    raise TeleopError(f"{n} exited early with status {p.returncode}: {p.stderr.read().strip()[-500:]}")
+    finally:
+        order = [n for n in ("slave", "plant", "master", "logger") if n in procs]
+        t0 = time.monotonic()
+        for n in order:
+            if procs[n].poll() is None:
+                procs[n].send_signal(signal.SIGINT)
+        for n in order:
+            p = procs[n]
+            try:
+                out, err = p.communicate(timeout=max(0.1, STOP_TIMEOUT_S + 3.0 - (time.monotonic() - t0)))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, err = p.communicate()
+                print(f"teleop session: {n} did not stop within {STOP_TIMEOUT_S:g} s after SIGINT; killed", file=log)
+            stop_times[n] = time.monotonic() - t0
+            outputs[n] = (out, err)
+        time.sleep(0.05)
+        node.close()
+    results = {n: _parse_result(outputs[n][0]) for n in outputs}
+    for n, (_, err) in outputs.items():
+        if err.strip() and procs[n].returncode not in (0, None):
+            print(f"teleop session: {n} (status {procs[n].returncode}): {err.strip()[-800:]}", file=log)
+    return _summary(o, desc, mon, results, stop_times, {n: p.returncode for n, p in procs.items()})
+
+
+def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict) -> dict:
+    slave = results.get("slave", {})
+    st = mon.final_status.body if mon.final_status else slave
+    loop = st.get("loop", {})
+    pe = loop.get("period_error_us", {})
+    published = {}
+    for n in ("master", "slave", "plant"):
+        published.update({f"{n}": results.get(n, {}).get("published_total", 0)})
+    invalid_nodes = 0
+    for n in ("slave", "plant"):
+        for by in results.get(n, {}).get("invalid", {}).values():
+            invalid_nodes += sum(by.values()) if isinstance(by, dict) else int(by)
+    dropped = mon.dropped()
+    summary = {
+        "robot": desc.name,
+        "seconds": o.seconds,
+        "master": o.master,
+        "calibrated": not o.uncalibrated,
+        "loop_rate_hz": loop.get("rate_hz", float("nan")),
+        "period_error_us": {"p50": pe.get("p50"), "p99": pe.get("p99"), "max": pe.get("max")},
+        "periods_over_2ms_fraction": loop.get("periods_over_2ms_fraction"),
+        "compute_us": loop.get("compute_us"),
+        "latency_us": {"p50": _pct_us(mon.latency_ns, 50), "p99": _pct_us(mon.latency_ns, 99),
+                       "max": _pct_us(mon.latency_ns, 100), "n": len(mon.latency_ns)},
+        "tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),
+                         "bending_angle_rad": _rms(mon.err_bend), "samples": len(mon.err_p)},
+        "tracking_rms_tracker": {"position_m": _rms(mon.trk_p), "angle_rad": _rms(mon.trk_a),
+                                 "samples": len(mon.trk_p)},
+        "messages": {"published": sum(published.values()), "published_by_node": published,
+                     "received_by_monitor": sum(mon.received.values()),
+                     "invalid": invalid_nodes + mon.invalid.total,
+                     "invalid_by_reason_monitor": {k: v for k, v in mon.invalid.by_reason.items() if v},
+                     "dropped": int(sum(max(0, v) for v in dropped.values())), "dropped_by_topic": dropped},
+        "slave": {"states": mon.states_seen, "counters": st.get("counters", {})},
+        "stop_s": stop_times,
+        "exit_codes": codes,
+    }
+    if o.record:
+        summary["record"] = results.get("logger", {})
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    def f(v, scale=1.0, fmt="{:.1f}"):
+        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v * scale)
+
+    pe, la, tr, tt, m = s["period_error_us"], s["latency_us"], s["tracking_rms"], s["tracking_rms_tracker"], s["messages"]
+    rows = [
+        ("robot", s["robot"] + (" (calibrated)" if s["calibrated"] else " (UNCALIBRATED controller)")),
+        ("slave loop rate", f(s["loop_rate_hz"], fmt="{:.2f}") + " Hz"),
+        ("period error p50 / p99 / max", f"{f(pe['p50'])} / {f(pe['p99'])} / {f(pe['max'])} us"),
+        ("master-to-command latency p50 / p99", f"{f(la['p50'])} / {f(la['p99'])} us  ({la['n']} samples)"),
+        ("tracking RMS vs target (true tip)", f"{f(tr['position_m'], 1e3, '{:.3f}')} mm, "
+                                              f"{f(tr['angle_rad'], 180 / math.pi, '{:.2f}')} deg orientation, "
+                                              f"{f(tr['bending_angle_rad'], 180 / math.pi, '{:.2f}')} deg bending"),
+        ("tracking RMS vs target (tracker)", f"{f(tt['position_m'], 1e3, '{:.3f}')} mm, "
+                                             f"{f(tt['angle_rad'], 180 / math.pi, '{:.2f}')} deg"),
+        ("messages published / invalid / dropped", f"{m['published']} / {m['invalid']} / {m['dropped']}"),
+        ("slave states", " -> ".join(s["slave"]["states"])),
+    ]
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

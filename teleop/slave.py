@@ -1,0 +1,481 @@
+"""The slave controller: dVRK-style teleoperation semantics at 1 kHz on the calibrated circular model.
+
+State machine (``State``)::
+
+    IDLE ──operator present──> ALIGNING ──orientation error < tol, no clutch──> FOLLOWING
+      ^                          ^   ^                                            │  │
+      └──── operator absent ─────┘   └────────── clutch released ── CLUTCHED <────┘  │
+    HOLD (watchdog / plant lost) ── fresh samples, operator present ──> ALIGNING <───┘ (fault)
+
+* **follows only** in FOLLOWING: the operator is present and the device's
+  orientation (through the registration ``R_reg``) was within
+  ``align_tol_rad`` of the robot tip's when following started.
+* **registration** on entering FOLLOWING (also after every clutch release):
+  target ``p = p_tip0 + scale R_reg (p_dev - p_dev0)`` (motion scaling,
+  incremental translation) and ``R = R_off R_reg R_dev`` with
+  ``R_off = R_tip0 (R_reg R_dev0)^T`` (no orientation jump).
+* **clutch** stops following (hold); release re-registers through ALIGNING.
+* **watchdog**: no fresh master sample (by local receive time) for
+  ``watchdog_s`` (50 ms) -> HOLD: nothing moves, the fault is counted and
+  reported, and following resumes only through ALIGNING.  The same for the
+  plant's state once it has been seen (``plant_watchdog_s``).
+* **limits** on every command: bending-vector velocity and acceleration
+  (per segment, norm), bending angle, actuation strokes (q is linear in b, so
+  the step is scaled back exactly), and a final finiteness check: a
+  non-finite command is never published (the last command is held).
+
+The IK is :class:`Follower`: one damped-least-squares step per tick on the
+spatial Jacobian of :meth:`cbr.multisegment.MultiSegmentRobot.tip_pose_and_jacobian_fast`
+(``step(b, target_p, target_R, dt)``), a stand-in for ``cbr.ik`` (issue 5).
+No base joints yet: the base command is empty.
+
+Latency: master samples arrive at 500 Hz, ticks run at 1 kHz.  A sample
+waiting for the next tick would add up to 1 ms, so the loop **phase-locks**
+its tick grid to the arrivals: each new sample's wait ``w`` moves the grid by
+``-clip(PHASE_GAIN (w - PHASE_TARGET_NS), +-PHASE_MAX_SLEW_NS)``; the period
+stays 1 ms on average (same monotonic clock), single periods change by at
+most the slew.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+import cbr
+from cbr.multisegment import MultiSegmentRobot
+
+from . import messages as msg
+from .clock import RateLoop, StopFlag
+from .errors import DecodeError
+from .geometry import matmul3, matrix_from_quat, matvec3, quat_from_matrix, rotation_angle, rotvec_from_matrix, transpose3
+from .transport import (TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, Node, key_prefix,
+                        open_session)
+
+__all__ = [
+    "State",
+    "Flags",
+    "SlaveOptions",
+    "Follower",
+    "SlaveController",
+    "TickOutput",
+    "run_slave",
+    "add_slave_args",
+    "options_from_args",
+]
+
+SLAVE_RATE_HZ = 1000.0
+WATCHDOG_S = 0.050
+PLANT_WATCHDOG_S = 0.100
+ALIGN_TOL_RAD = math.radians(10.0)
+MOTION_SCALE = 0.2
+#: Bending-vector rate and acceleration limits per segment (rad/s, rad/s^2).
+MAX_BENDING_RATE = 2.0
+MAX_BENDING_ACCEL = 40.0
+#: DLS damping (rad of bend per m ... dimensionless after weighting) and the weight of orientation rows (m/rad).
+DLS_DAMPING = 1e-3
+ROTATION_WEIGHT_M_PER_RAD = 0.002
+STATUS_PERIOD_TICKS = 50  # 20 Hz
+BASE_PERIOD_TICKS = 10  # empty base command at 100 Hz
+PHASE_TARGET_NS = 60_000
+PHASE_GAIN = 0.25
+PHASE_MAX_SLEW_NS = 50_000
+
+
+class State(IntEnum):
+    IDLE = 0
+    ALIGNING = 1
+    FOLLOWING = 2
+    CLUTCHED = 3
+    HOLD = 4
+
+
+class Flags(IntEnum):
+    VELOCITY = 1
+    ACCELERATION = 2
+    BENDING = 4
+    STROKE = 8
+    NON_FINITE = 16
+    WATCHDOG = 32
+    PLANT_LOST = 64
+
+
+@dataclass
+class SlaveOptions:
+    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    uncalibrated: bool = False
+    rate_hz: float = SLAVE_RATE_HZ
+    scale: float = MOTION_SCALE
+    align_tol_rad: float = ALIGN_TOL_RAD
+    watchdog_s: float = WATCHDOG_S
+    plant_watchdog_s: float = PLANT_WATCHDOG_S
+    max_rate: float = MAX_BENDING_RATE
+    max_accel: float = MAX_BENDING_ACCEL
+    registration_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    phase_lock: bool = True
+    seconds: float | None = None
+
+
+def _rpy_matrix(r: float, p: float, y: float):
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr))
+
+
+class Follower:
+    """One damped-least-squares IK step per tick: ``b_new = b + (J^T W J + l^2 I)^-1 J^T W e``.
+
+    ``e = (p_t - p, w R-log(R_t R^T))`` in the robot base frame, ``W`` weights
+    the orientation rows by ``rotation_weight_m_per_rad^2`` (a 2K-DoF robot
+    with 2K < 6 follows position first).  Replaceable by ``cbr.ik``.
+    """
+
+    def __init__(self, robot: MultiSegmentRobot, damping: float = DLS_DAMPING,
+                 rotation_weight_m_per_rad: float = ROTATION_WEIGHT_M_PER_RAD):
+        self.robot = robot
+        self.n = 2 * robot.n_segments
+        self.damping = damping
+        self.w = rotation_weight_m_per_rad
+        self._reg = (damping * 1e-2) ** 2  # damping in m of tip motion per rad (scaled by a 10 mm lever)
+
+    def pose(self, b):
+        p, R, _ = self.robot.tip_pose_and_jacobian_fast(_pairs(b))
+        return p, R
+
+    def step(self, b, target_p, target_R, dt: float):
+        """Desired bending vectors (flat list, 2K) one DLS step toward the target pose; ``dt`` unused (rate
+        limits are applied by the controller)."""
+        p, R, J = self.robot.tip_pose_and_jacobian_fast(_pairs(b))
+        w = self.w
+        r = rotvec_from_matrix(matmul3(target_R, transpose3(R)))
+        e = np.array([target_p[0] - p[0], target_p[1] - p[1], target_p[2] - p[2], w * r[0], w * r[1], w * r[2]])
+        Jm = np.array(J)
+        Jm[3:] *= w
+        A = Jm.T @ Jm
+        A[np.diag_indices_from(A)] += self._reg
+        db = np.linalg.solve(A, Jm.T @ e)
+        return [bi + dbi for bi, dbi in zip(b, db.tolist())]
+
+
+def _pairs(b):
+    return [(b[2 * k], b[2 * k + 1]) for k in range(len(b) // 2)]
+
+
+@dataclass
+class TickOutput:
+    q_m: list
+    bending_rad: list
+    state: State
+    flags: int
+    target_p: tuple
+    target_quat: tuple
+    moved: bool
+
+
+@dataclass
+class Counters:
+    watchdog_trips: int = 0
+    plant_lost: int = 0
+    alignments: int = 0
+    clutches: int = 0
+    non_finite_commands: int = 0
+    limit_hits: dict = field(default_factory=lambda: {f.name.lower(): 0 for f in Flags})
+
+
+class SlaveController:
+    """The teleoperation logic, without transport (unit-testable): call :meth:`tick` at the loop rate."""
+
+    def __init__(self, robot: MultiSegmentRobot, opts: SlaveOptions):
+        self.robot, self.opts = robot, opts
+        self.follower = Follower(robot)
+        self.K = robot.n_segments
+        self.C = robot.coupling_matrix()
+        self.q_lo = np.concatenate([[-lim.pull_stroke_m] * 3 for lim in robot.limits])
+        self.q_hi = np.concatenate([[lim.push_stroke_m] * 3 for lim in robot.limits])
+        self.max_bend = [lim.max_bending_rad for lim in robot.limits]
+        self.dt = 1.0 / opts.rate_hz
+        self.b = [0.0] * (2 * self.K)
+        self.v = [0.0] * (2 * self.K)
+        self.q = [0.0] * (3 * self.K)
+        self.state = State.IDLE
+        self.fault = ""
+        self.counters = Counters()
+        self.R_reg = _rpy_matrix(*opts.registration_rpy_rad)
+        self._reg = None  # (p_dev0, p_tip0, R_off)
+        p, R = self.follower.pose(self.b)
+        self.target_p, self.target_R = p, R
+        self.plant_seen = False
+
+    # -- helpers
+    def _tip(self):
+        return self.follower.pose(self.b)
+
+    def _register(self, s: msg.MasterSample) -> None:
+        p_tip, R_tip = self._tip()
+        R_dev = matmul3(self.R_reg, matrix_from_quat(s.quaternion))
+        self._reg = (s.position_m, p_tip, matmul3(R_tip, transpose3(R_dev)))
+        self.target_p, self.target_R = p_tip, R_tip
+
+    def _aligned(self, s: msg.MasterSample) -> bool:
+        _, R_tip = self._tip()
+        R_dev = matmul3(self.R_reg, matrix_from_quat(s.quaternion))
+        return rotation_angle(matmul3(R_dev, transpose3(R_tip))) <= self.opts.align_tol_rad
+
+    def _target(self, s: msg.MasterSample):
+        p_dev0, p_tip0, R_off = self._reg
+        d = matvec3(self.R_reg, (s.position_m[0] - p_dev0[0], s.position_m[1] - p_dev0[1], s.position_m[2] - p_dev0[2]))
+        k = self.opts.scale
+        p = (p_tip0[0] + k * d[0], p_tip0[1] + k * d[1], p_tip0[2] + k * d[2])
+        R = matmul3(R_off, matmul3(self.R_reg, matrix_from_quat(s.quaternion)))
+        return p, R
+
+    def _hold(self, state: State, fault: str = "") -> None:
+        self.state, self.fault = state, fault
+        self.v = [0.0] * (2 * self.K)
+
+    # -- the tick
+    def tick(self, now_ns: int, sample: msg.MasterSample | None, sample_rx_ns: int,
+             plant_rx_ns: int | None = None) -> TickOutput:
+        o = self.opts
+        flags = 0
+        fresh = sample is not None and now_ns - sample_rx_ns <= o.watchdog_s * 1e9
+        if plant_rx_ns is not None:
+            self.plant_seen = True
+        plant_ok = (not self.plant_seen) or (plant_rx_ns is not None and now_ns - plant_rx_ns <= o.plant_watchdog_s * 1e9)
+        st = self.state
+        if not fresh and st not in (State.IDLE, State.HOLD):
+            self.counters.watchdog_trips += 1
+            self._hold(State.HOLD, "watchdog: no fresh master sample")
+        elif not plant_ok and st != State.HOLD:
+            self.counters.plant_lost += 1
+            self._hold(State.HOLD, "plant state lost")
+        elif st == State.HOLD:
+            if fresh and plant_ok and sample.operator_present:
+                self.state, self.fault = State.ALIGNING, ""
+        elif st == State.IDLE:
+            if fresh and sample.operator_present:
+                self.state = State.ALIGNING
+        if self.state == State.HOLD:
+            flags |= Flags.WATCHDOG if self.fault.startswith("watchdog") else Flags.PLANT_LOST
+        st = self.state
+        if st in (State.ALIGNING, State.FOLLOWING, State.CLUTCHED) and not sample.operator_present:
+            self._hold(State.IDLE)
+        elif st == State.ALIGNING:
+            if not sample.clutch and self._aligned(sample):
+                self._register(sample)
+                self.counters.alignments += 1
+                self.state = State.FOLLOWING
+        elif st == State.FOLLOWING and sample.clutch:
+            self.counters.clutches += 1
+            self._hold(State.CLUTCHED)
+        elif st == State.CLUTCHED and not sample.clutch:
+            self.state = State.ALIGNING
+        moved = False
+        if self.state == State.FOLLOWING:
+            self.target_p, self.target_R = self._target(sample)
+            b_des = self.follower.step(self.b, self.target_p, self.target_R, self.dt)
+            b_new, v_new, f = self._limit(b_des)
+            flags |= f
+            q_new = (self.C @ np.asarray(b_new)).tolist()
+            if all(math.isfinite(x) for x in q_new) and all(math.isfinite(x) for x in b_new):
+                self.b, self.v, self.q = b_new, v_new, q_new
+                moved = True
+            else:
+                flags |= Flags.NON_FINITE
+                self.counters.non_finite_commands += 1
+                self.v = [0.0] * (2 * self.K)
+        for fl in Flags:
+            if flags & fl:
+                self.counters.limit_hits[fl.name.lower()] += 1
+        return TickOutput(self.q, self.b, self.state, flags, self.target_p, quat_from_matrix(self.target_R), moved)
+
+    def _limit(self, b_des):
+        """Velocity, acceleration, bending and stroke limits; returns (b, v, flags)."""
+        o, dt = self.opts, self.dt
+        flags = 0
+        b_new, v_new = [], []
+        for k in range(self.K):
+            u0, w0 = self.b[2 * k], self.b[2 * k + 1]
+            vu, vw = (b_des[2 * k] - u0) / dt, (b_des[2 * k + 1] - w0) / dt
+            if not (math.isfinite(vu) and math.isfinite(vw)):
+                vu, vw = math.nan, math.nan
+            sp = math.hypot(vu, vw)
+            if sp > o.max_rate:
+                vu, vw = vu * o.max_rate / sp, vw * o.max_rate / sp
+                flags |= Flags.VELOCITY
+            au, aw = (vu - self.v[2 * k]) / dt, (vw - self.v[2 * k + 1]) / dt
+            ac = math.hypot(au, aw)
+            if ac > o.max_accel:
+                vu = self.v[2 * k] + au * o.max_accel / ac * dt
+                vw = self.v[2 * k + 1] + aw * o.max_accel / ac * dt
+                flags |= Flags.ACCELERATION
+            u, w = u0 + vu * dt, w0 + vw * dt
+            th = math.hypot(u, w)
+            if th > self.max_bend[k]:
+                u, w = u * self.max_bend[k] / th, w * self.max_bend[k] / th
+                flags |= Flags.BENDING
+            b_new += [u, w]
+        q_new = self.C @ np.asarray(b_new)
+        if np.any(q_new < self.q_lo) or np.any(q_new > self.q_hi):
+            flags |= Flags.STROKE
+            q_old = np.asarray(self.q)
+            dq = q_new - q_old
+            s = 1.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s_hi = np.where(dq > 0, (self.q_hi - q_old) / dq, np.inf)
+                s_lo = np.where(dq < 0, (self.q_lo - q_old) / dq, np.inf)
+            s = float(max(0.0, min(1.0, s_hi.min(), s_lo.min())))
+            b_new = [b0 + s * (b1 - b0) for b0, b1 in zip(self.b, b_new)]
+        v_new = [(b1 - b0) / dt for b0, b1 in zip(self.b, b_new)]
+        return b_new, v_new, flags
+
+    def status_body(self) -> dict:
+        c = self.counters
+        return {"fault": self.fault, "bending_rad": list(self.b), "q_m": list(self.q),
+                "counters": {"watchdog_trips": c.watchdog_trips, "plant_lost": c.plant_lost,
+                             "alignments": c.alignments, "clutches": c.clutches,
+                             "non_finite_commands": c.non_finite_commands, "limit_hits": dict(c.limit_hits)}}
+
+
+def build_controller_robot(robot_file: str, uncalibrated: bool) -> tuple[cbr.robot.RobotDescription, MultiSegmentRobot]:
+    desc = cbr.load_robot(robot_file)
+    if uncalibrated:
+        from dataclasses import replace
+        desc = replace(desc, segments=tuple(replace(s, calibration=cbr.Calibration()) for s in desc.segments))
+    return desc, desc.build("circular")
+
+
+class _Latest:
+    """The latest decoded sample and its receive time, written from zenoh's thread."""
+
+    def __init__(self):
+        self.sample = None
+        self.rx_ns = 0
+        self.count = 0
+
+
+def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) -> dict:
+    """Run the slave node until ``stop`` (or ``opts.seconds``); returns the final status body."""
+    desc, robot = build_controller_robot(opts.robot_file, opts.uncalibrated)
+    prefix = prefix or key_prefix(desc.name)
+    ctl = SlaveController(robot, opts)
+    node = Node(open_session(config), prefix, "slave")
+    invalid = {"master": msg.InvalidCounter(), "state": msg.InvalidCounter()}
+    master, plant = _Latest(), _Latest()
+    lock = threading.Lock()
+
+    def on_master(payload: bytes, t_rx: int) -> None:
+        try:
+            s = msg.decode_master(payload)
+        except DecodeError as e:
+            invalid["master"].add(e)
+            return
+        with lock:
+            master.sample, master.rx_ns = s, t_rx
+            master.count += 1
+
+    def on_state(payload: bytes, t_rx: int) -> None:
+        try:
+            s = msg.decode_state(payload)
+        except DecodeError as e:
+            invalid["state"].add(e)
+            return
+        plant.sample, plant.rx_ns = s, t_rx
+        plant.count += 1
+
+    for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
+        node.declare(t)
+    node.declare(TOPIC_STATUS, drop=False)
+    node.subscribe(TOPIC_MASTER, on_master)
+    node.subscribe(TOPIC_STATE, on_state)
+    loop = RateLoop(int(round(1e9 / opts.rate_hz)))
+    seq = {"q": 0, "base": 0, "status": 0}
+    last_mseq = -1
+    end_ns = None if opts.seconds is None else time.monotonic_ns() + int(opts.seconds * 1e9)
+    period = loop.period_ns
+    try:
+        while not stop.is_set():
+            now = loop.wait()
+            if end_ns is not None and now >= end_ns:
+                break
+            with lock:
+                s, rx = master.sample, master.rx_ns
+            prx = plant.rx_ns if plant.count else None
+            if opts.phase_lock and s is not None and s.seq != last_mseq:
+                wait = now - rx
+                if 0 <= wait < period:
+                    shift = -PHASE_GAIN * (wait - PHASE_TARGET_NS)
+                    loop.shift_ns(int(max(-PHASE_MAX_SLEW_NS, min(PHASE_MAX_SLEW_NS, shift))))
+            out = ctl.tick(now, s, rx, prx)
+            mseq, mt = (s.seq, s.t_send_ns) if s is not None else (0, 0)
+            last_mseq = s.seq if s is not None else -1
+            node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], time.monotonic_ns(), mseq, mt, int(out.state),
+                                                         out.flags, out.target_p, out.target_quat, out.q_m))
+            seq["q"] += 1
+            loop.done()
+            if loop.ticks % BASE_PERIOD_TICKS == 0:
+                node.publish(TOPIC_BASE_CMD, msg.encode_command(seq["base"], time.monotonic_ns(), mseq, mt,
+                                                                int(out.state), 0, out.target_p, out.target_quat, ()))
+                seq["base"] += 1
+            if loop.ticks % STATUS_PERIOD_TICKS == 0:
+                node.publish(TOPIC_STATUS, _status(ctl, loop, invalid, node, seq["status"], final=False))
+                seq["status"] += 1
+        body = _status_body(ctl, loop, invalid, node, final=True)
+        node.publish(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(), body))
+        time.sleep(0.05)  # let the final status leave before the session closes
+        return body
+    finally:
+        node.close()
+
+
+def _status_body(ctl: SlaveController, loop: RateLoop, invalid, node: Node, final: bool) -> dict:
+    body = ctl.status_body()
+    body["loop"] = loop.stats() if (final or loop.ticks % (10 * STATUS_PERIOD_TICKS) == 0) else {
+        "ticks": loop.ticks, "rate_hz": loop.rate_hz()}
+    body["invalid"] = {k: dict(v.by_reason) for k, v in invalid.items()}
+    body["published"] = dict(node.published)
+    body["final"] = final
+    return body
+
+
+def _status(ctl, loop, invalid, node, seq, final) -> bytes:
+    return msg.encode_status(seq, time.monotonic_ns(), ctl.state.name.lower(),
+                             _status_body(ctl, loop, invalid, node, final))
+
+
+def add_slave_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE", help="robot description (TOML)")
+    p.add_argument("--uncalibrated", action="store_true", help="controller with kappa = 1, theta_Lc = 0 (Eq. 36)")
+    p.add_argument("--rate-hz", type=float, default=SLAVE_RATE_HZ)
+    p.add_argument("--scale", type=float, default=MOTION_SCALE, help="motion scaling master -> robot")
+    p.add_argument("--align-tol-deg", type=float, default=math.degrees(ALIGN_TOL_RAD))
+    p.add_argument("--watchdog-ms", type=float, default=WATCHDOG_S * 1e3)
+    p.add_argument("--registration-rpy-deg", default="0,0,0", help="R_reg (robot <- device) as roll,pitch,yaw")
+    p.add_argument("--no-phase-lock", action="store_true", help="do not lock the tick phase to master arrivals")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
+
+
+def options_from_args(a: argparse.Namespace) -> SlaveOptions:
+    from .errors import ConfigError
+    try:
+        rpy = tuple(math.radians(float(x)) for x in a.registration_rpy_deg.split(","))
+    except ValueError:
+        raise ConfigError(f"--registration-rpy-deg {a.registration_rpy_deg!r}: expected three numbers") from None
+    if len(rpy) != 3:
+        raise ConfigError(f"--registration-rpy-deg {a.registration_rpy_deg!r}: expected three numbers")
+    if not (0 < a.rate_hz <= 10_000):
+        raise ConfigError(f"--rate-hz {a.rate_hz}: expected 0 < rate <= 10000")
+    if not (0 < a.scale <= 10):
+        raise ConfigError(f"--scale {a.scale}: expected 0 < scale <= 10")
+    if not (0 < a.watchdog_ms <= 10_000):
+        raise ConfigError(f"--watchdog-ms {a.watchdog_ms}: expected 0 < t <= 10000")
+    return SlaveOptions(robot_file=a.robot, uncalibrated=a.uncalibrated, rate_hz=a.rate_hz, scale=a.scale,
+                        align_tol_rad=math.radians(a.align_tol_deg), watchdog_s=a.watchdog_ms * 1e-3,
+                        registration_rpy_rad=rpy, phase_lock=not a.no_phase_lock, seconds=a.seconds)
