@@ -1,0 +1,304 @@
+"""External tip wrench on one subsegment (paper Sec. 5, Table 5): cbr.loads.
+
+Table 5: alpha = 30 deg, delta = 15 deg (Table 1), mode 2, f_e = (0, -0.5) N in
+SPS, m_e = 0.  Printed values are in mm and deg.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import cbr
+from cbr import loads
+from cbr.loads import PlanarWrench
+
+GEOM = cbr.SubsegmentGeometry()
+RES2 = cbr.mode2(GEOM)
+LOAD = PlanarWrench((0.0, -0.5), 0.0)
+
+# Table 5 columns: alpha (deg), T_px, T_py, L_s1, L_s2, L_s3, L_sp (mm)
+TABLE5 = {
+    "none": (30.0, 28.618, -7.668, 28.361, 31.236, 30.408, 30.000),
+    "deflected": (30.23, 28.524, -8.013, 28.361, 31.236, 30.408, 30.000),
+    "orientation": (30.0, 28.539, -7.955, 28.367, 31.209, 30.402, 30.000),
+    "position": (28.81, 28.619, -7.668, 28.438, 31.150, 30.385, 30.000),
+}
+
+
+@pytest.fixture(scope="module")
+def unloaded():
+    return cbr.solve_subsegment(math.radians(30.0), math.radians(15.0), GEOM, RES2)
+
+
+@pytest.fixture(scope="module")
+def deflected(unloaded):
+    return loads.deflect(unloaded.length_m[:3], LOAD, GEOM, start=unloaded)
+
+
+def _column(sol):
+    t = sol.tip_position_sps_m * 1e3
+    L = sol.length_m * 1e3
+    return (math.degrees(sol.alpha_rad), t[0], t[1], L[0], L[1], L[2], L[3])
+
+
+def _units_off(value, printed, decimals):
+    return abs(value - printed) * 10 ** decimals
+
+
+# ---------------------------------------------------------------------------
+# The rows and their Jacobian
+# ---------------------------------------------------------------------------
+
+def test_jacobian_matches_central_differences(deflected):
+    u = deflected.as_vector()
+    rs, cs = loads._scales(GEOM)
+    _, J = loads._evaluate(u, GEOM, deflected.turn_base, LOAD)
+    for k in range(14):
+        h = 1e-6 * cs[k]
+        up, um = u.copy(), u.copy()
+        up[k] += h
+        um[k] -= h
+        fd = (loads._evaluate(up, GEOM, deflected.turn_base, LOAD, False)[0]
+              - loads._evaluate(um, GEOM, deflected.turn_base, LOAD, False)[0]) / (2 * h)
+        assert np.abs((J[:, k] - fd) * cs[k] / rs).max() < 1e-6, k
+
+
+def test_rows_agree_with_the_papers_full_constraints():
+    """Our loaded rows vs cbr.full_constraints (an independent assembly) at random states."""
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        s = cbr.solve_subsegment(math.radians(rng.uniform(10, 50)), rng.uniform(0, 2 * math.pi), GEOM, RES2)
+        u = loads._u_from_unloaded(s)
+        u[:8] += rng.normal(0, 0.3, 8)
+        u[8:12] *= 1 + rng.normal(0, 0.05, 4)
+        w = PlanarWrench(tuple(rng.normal(0, 1, 2)), rng.normal(0, 0.01))
+        f, phi = np.hypot(u[:4], u[4:8]), np.arctan2(u[4:8], u[:4])
+        ref = cbr.full_constraints(f, phi, u[8:12], u[12], u[13], GEOM, f_ext=w.force_n, m_ext=w.moment_nm,
+                                   turn_base=np.array(s.turning))
+        rows, _ = loads._evaluate(u, GEOM, tuple(s.turning), w, False)
+        if not np.all(np.isfinite(ref)):
+            continue
+        np.testing.assert_allclose(rows[[0, 1, 2]], ref[[0, 1, 5]], atol=1e-12)
+        np.testing.assert_allclose(rows[4:11], ref[6:13], atol=1e-14)
+
+
+def test_q_delta_reduces_to_the_unloaded_row(unloaded):
+    """Unloaded, Q_delta = 2 r sin(alpha/2) sum_i sin(delta_i) F_i = 0 and both out-of-plane rows vanish."""
+    rows, _ = loads._evaluate(loads._u_from_unloaded(unloaded), GEOM, tuple(unloaded.turning), PlanarWrench(), False)
+    di = unloaded.delta_rad + cbr.params.BETA * np.arange(3)
+    expect = 2 * GEOM.pitch_radius_m * math.sin(unloaded.alpha_rad / 2) * np.sum(np.sin(di) * unloaded.force_signed_n[:3])
+    assert abs(rows[3] - expect) < 1e-15
+    assert abs(rows[3]) < 1e-14
+
+
+# ---------------------------------------------------------------------------
+# Table 5
+# ---------------------------------------------------------------------------
+
+def test_table5_no_load(unloaded):
+    got = _column(unloaded)
+    for v, p, dec in zip(got, TABLE5["none"], (2, 3, 3, 3, 3, 3, 3)):
+        assert _units_off(v, p, dec) <= 0.5 + 1e-9
+
+
+def test_table5_deflected(deflected):
+    """Lengths held, delta free.  alpha 30.238 (printed 30.23), T_px 28.5225 (28.524),
+    T_py -8.0140 (-8.013): the model's equilibrium (energy check below) is up to
+    1.5 units of the printed last digit away; documented in docs, not hidden."""
+    got = _column(deflected)
+    dev = [_units_off(v, p, d) for v, p, d in zip(got, TABLE5["deflected"], (2, 3, 3, 3, 3, 3, 3))]
+    assert dev[0] <= 1.0 and dev[1] <= 2.0 and dev[2] <= 1.5
+    assert max(dev[3:]) <= 0.5 + 1e-9  # the lengths are held
+    assert deflected.residual < 1e-11
+
+
+def test_holding_delta_misses_table5_t_py(unloaded, deflected):
+    """The issue's observation: with delta held T_py is 4 units off; releasing it brings it within one."""
+    held = loads.solve_delta_fixed(unloaded.length_m[:3], unloaded.delta_rad, LOAD, GEOM, start=unloaded)
+    assert _units_off(held.tip_position_sps_m[1] * 1e3, -8.013, 3) > 3.5
+    assert _units_off(deflected.tip_position_sps_m[1] * 1e3, -8.013, 3) <= 1.5
+    assert abs(held.q_delta_nm) > 1e-5  # holding delta needs a generalised force
+
+
+def test_table5_orientation_restored(unloaded):
+    sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, "orientation", unloaded=unloaded)
+    got = _column(sol)
+    for v, p, dec in zip(got, TABLE5["orientation"], (2, 3, 3, 3, 3, 3, 3)):
+        assert _units_off(v, p, dec) <= 0.5 + 1e-9
+    assert sol.phi_rad[3] > math.radians(150)  # the paper's branch: primary pushed
+
+
+def test_table5_position_restored_paper_variant(unloaded):
+    """T_py restored, alpha shot.  alpha 28.8150 (printed 28.81), L_s1 28.4372 (28.438),
+    L_s2 31.1491 (31.150): one unit; T_px is not restored in this variant (28.647, printed 28.619)."""
+    sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, "position", unloaded=unloaded)
+    got = _column(sol)
+    dev = [_units_off(v, p, d) for v, p, d in zip(got, TABLE5["position"], (2, 3, 3, 3, 3, 3, 3))]
+    assert dev[0] <= 1.0
+    assert dev[2] <= 0.5 and abs(got[2] - unloaded.tip_position_sps_m[1] * 1e3) < 1e-9
+    assert max(dev[3:]) <= 1.0
+    assert got[1] - TABLE5["position"][1] > 0.01  # T_px stays off: the printed 28.619 is not this variant's
+
+
+def test_position_exact_restores_both_coordinates(unloaded):
+    sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, "position-exact", unloaded=unloaded)
+    np.testing.assert_allclose(sol.tip_position_sps_m, unloaded.tip_position_sps_m, atol=1e-13)
+    assert abs(sol.delta_rad - unloaded.delta_rad) == 0.0
+
+
+# ---------------------------------------------------------------------------
+# Round trips
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("target", loads.TARGETS)
+def test_forward_of_restore_returns_the_target(unloaded, target):
+    sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, target, unloaded=unloaded)
+    fwd = loads.deflect(sol.length_m[:3], LOAD, GEOM, start=sol)
+    assert abs(fwd.delta_rad - unloaded.delta_rad) < 1e-9
+    if target == "orientation":
+        assert abs(fwd.alpha_rad - unloaded.alpha_rad) < 1e-9
+    elif target == "position":
+        assert abs(fwd.tip_position_sps_m[1] - unloaded.tip_position_sps_m[1]) / GEOM.length_m < 1e-9
+    else:
+        assert np.abs(fwd.tip_position_sps_m - unloaded.tip_position_sps_m).max() / GEOM.length_m < 1e-9
+    # and from a cold start (the unloaded mode-1 state at the circular model's angles)
+    cold = loads.deflect(sol.length_m[:3], LOAD, GEOM)
+    assert abs(cold.alpha_rad - fwd.alpha_rad) < 1e-9 and abs(cold.delta_rad - fwd.delta_rad) < 1e-9
+
+
+@pytest.mark.parametrize("mode", [1, 2])
+def test_unloaded_forward_kinematics(mode):
+    rng = np.random.default_rng(11 + mode)
+    for _ in range(4):
+        a, d = math.radians(rng.uniform(8, 50)), rng.uniform(-math.pi, math.pi)
+        res = cbr.mode1() if mode == 1 else RES2
+        s = cbr.solve_subsegment(a, d, GEOM, res)
+        fwd = loads.deflect(s.length_m[:3], None, GEOM)
+        assert abs(fwd.alpha_rad - a) < 1e-10
+        assert abs(math.remainder(fwd.delta_rad - d, 2 * math.pi)) < 1e-10
+
+
+# ---------------------------------------------------------------------------
+# Energy check of the out-of-plane condition
+# ---------------------------------------------------------------------------
+
+def test_potential_energy_is_stationary_in_delta(unloaded, deflected):
+    """Pi(delta) = elastic energy - work of the dead load, with delta held and the Q_delta row dropped.
+
+    dPi/ddelta by central differences equals Q_delta; it vanishes at the solution's delta,
+    which is a minimum."""
+    L = unloaded.length_m[:3]
+    d0 = deflected.delta_rad
+
+    def pi(delta):
+        return loads.solve_delta_fixed(L, delta, LOAD, GEOM, start=deflected)
+
+    h = 1e-4
+    for off in (-0.02, 0.0, 0.02):
+        lo, mid, hi = pi(d0 + off - h), pi(d0 + off), pi(d0 + off + h)
+        dpi = (hi.potential_energy_j - lo.potential_energy_j) / (2 * h)
+        assert abs(dpi - mid.q_delta_nm) < 1e-5 * 5e-3 + 1e-9, off
+        if off == 0.0:
+            assert abs(dpi) < 1e-9
+            assert hi.potential_energy_j > mid.potential_energy_j < lo.potential_energy_j
+        else:
+            assert abs(dpi) > 1e-3  # away from the solution it does not vanish
+
+
+# ---------------------------------------------------------------------------
+# Continuity and limits
+# ---------------------------------------------------------------------------
+
+def test_deflection_is_continuous_in_the_load(unloaded):
+    forces = np.linspace(0.0, -6.0, 25)
+    alphas, prev = [], unloaded
+    for fy in forces:
+        prev = loads.deflect(unloaded.length_m[:3], PlanarWrench((0.0, float(fy))), GEOM, start=prev)
+        alphas.append(prev.alpha_rad)
+    a = np.array(alphas)
+    assert np.all(np.diff(a) > 0)  # a downward push bends it further
+    # smooth: the step-to-step change of the increments is small against the increments
+    assert np.abs(np.diff(a, 2)).max() < 0.1 * np.diff(a).min()
+    # the sweep equals a direct solve at the end load
+    direct = loads.deflect(unloaded.length_m[:3], PlanarWrench((0.0, -6.0)), GEOM, start=unloaded)
+    assert abs(direct.alpha_rad - a[-1]) < 1e-10
+
+
+def test_no_equilibrium_raises_a_typed_error(unloaded):
+    with pytest.raises((loads.LoadLimitError, loads.BucklingError)) as exc:
+        loads.deflect(unloaded.length_m[:3], PlanarWrench((-60.0, 0.0)), GEOM, start=unloaded)
+    if isinstance(exc.value, loads.LoadLimitError):
+        assert exc.value.force_n == (-60.0, 0.0) and 0.0 <= exc.value.fraction < 1.0
+    else:
+        assert exc.value.compression_n > exc.value.limit_n
+
+
+def test_buckling_criterion():
+    lim = loads.buckling_limit_n(GEOM, np.full(4, GEOM.length_m))
+    np.testing.assert_allclose(lim, loads.BUCKLING_MARGIN * 4 * math.pi ** 2 * GEOM.EI / GEOM.length_m ** 2)
+    err = loads.BucklingError("2", 40.0, 30.0, (1.0, 2.0), 0.0)
+    assert "backbone 2" in str(err) and err.limit_n == 30.0 and isinstance(err, cbr.CbrError)
+
+
+def test_bad_input():
+    with pytest.raises(cbr.ParameterError):
+        loads.restore(0.5, 0.2, LOAD, target="tip")
+    with pytest.raises(cbr.ParameterError):
+        loads.deflect((0.03, 0.03), LOAD)
+    with pytest.raises(cbr.ParameterError):
+        PlanarWrench((float("nan"), 0.0))
+    with pytest.raises(cbr.ParameterError):
+        loads.deflect((0.03, 0.03, 0.03), LOAD)  # straight: no bending plane
+
+
+# ---------------------------------------------------------------------------
+# Independent check: direct integration of the loaded elastica (no elliptic integrals)
+# ---------------------------------------------------------------------------
+
+def _integrate(g, m, chord, EI, length):
+    """From the base: theta(0) = 0, EI kappa(0) = m + (chord x g)_z; returns the tip state."""
+    def rhs(s, y):
+        x, yy, th, k = y
+        return [math.cos(th), math.sin(th), k, -(math.cos(th) * g[1] - math.sin(th) * g[0]) / EI]
+
+    k0 = (m + chord[0] * g[1] - chord[1] * g[0]) / EI
+    sol = solve_ivp(rhs, (0.0, length), [0.0, 0.0, 0.0, k0], method="DOP853", rtol=1e-13, atol=1e-16)
+    return sol.y[:, -1]
+
+
+@pytest.mark.parametrize("case", ["deflected", "orientation", "position-exact", "push"])
+def test_loaded_shape_against_ode(unloaded, deflected, case):
+    if case == "deflected":
+        sol = deflected
+    elif case == "push":
+        sol = loads.deflect(unloaded.length_m[:3], PlanarWrench((-3.0, 1.0), 0.01), GEOM, start=unloaded)
+    else:
+        sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, case, unloaded=unloaded)
+    EI = GEOM.EI
+    tips = []
+    for j in range(4):
+        x, y, th, k = _integrate(sol.force_sps_n[j], sol.m_nm[j], sol.chord_sps_m[j], EI[j], sol.length_m[j])
+        scale = float(np.linalg.norm(sol.chord_sps_m[j]))
+        assert abs(x - sol.chord_sps_m[j, 0]) / scale < 1e-8
+        assert abs(y - sol.chord_sps_m[j, 1]) / scale < 1e-8
+        assert abs(th + sol.alpha_rad) < 1e-8
+        assert abs(k * EI[j] - sol.m_nm[j]) / np.abs(sol.m_nm).max() < 1e-8
+        tips.append((x, y))
+    # the end disk's equilibrium and compatibility rebuilt from the ODE tips
+    tips = np.array(tips)
+    fe, me = sol.wrench.force_n, sol.wrench.moment_nm
+    g = sol.force_sps_n
+    assert np.abs(np.array(fe) - g.sum(0)).max() < 1e-10
+    r, a = GEOM.pitch_radius_m, sol.alpha_rad
+    di = sol.delta_rad + cbr.params.BETA * np.arange(3)
+    for i in range(3):
+        gpgi = -r * np.cos(di[i]) * np.array([math.sin(a), math.cos(a)])
+        bpbi = -r * np.cos(di[i]) * np.array([0.0, 1.0])
+        np.testing.assert_allclose(bpbi + tips[i], tips[3] + gpgi, atol=1e-8 * GEOM.length_m)
+    moment = me - sol.m_nm.sum() + sum(
+        -r * math.cos(di[i]) * (math.sin(a) * -g[i, 1] - math.cos(a) * -g[i, 0]) for i in range(3))
+    assert abs(moment) < 1e-12
