@@ -411,7 +411,10 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             if opts.phase_lock and s is not None and s.seq != last_mseq:
                 wait = now - rx
                 if 0 <= wait < period:
-                    shift = -PHASE_GAIN * (wait - PHASE_TARGET_NS)
+                    e = wait - PHASE_TARGET_NS  # circular phase error in (-T/2, T/2]: no drift under random arrivals
+                    if e > period // 2:
+                        e -= period
+                    shift = -PHASE_GAIN * e
                     loop.shift_ns(int(max(-PHASE_MAX_SLEW_NS, min(PHASE_MAX_SLEW_NS, shift))))
             out = ctl.tick(now, s, rx, prx)
             mseq, mt = (s.seq, s.t_send_ns) if s is not None else (0, 0)
