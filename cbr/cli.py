@@ -370,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a robot description and print a summary")
     c.add_argument("file", metavar="FILE", help="robot description (TOML)")
     c.set_defaults(func=_cmd_check)
+    from .loads_cli import add_load_commands  # deflect, restore (paper Sec. 5)
+
+    add_load_commands(sub)
     return parser
 
 

@@ -302,3 +302,43 @@ def test_loaded_shape_against_ode(unloaded, deflected, case):
     moment = me - sol.m_nm.sum() + sum(
         -r * math.cos(di[i]) * (math.sin(a) * -g[i, 1] - math.cos(a) * -g[i, 0]) for i in range(3))
     assert abs(moment) < 1e-12
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def test_cli_restore_table5_json(capsys):
+    from cbr.cli import main
+
+    assert main(["restore", "--mode", "2", "--force-n=0,-0.5", "--target", "orientation", "--json"]) == 0
+    import json
+
+    rep = json.loads(capsys.readouterr().out)
+    for key in ("alpha_rad", "delta_rad", "tip_m", "L_s_m", "q_m", "f_N", "phi_rad", "m_Nm"):
+        assert key in rep
+    assert [round(v * 1e3, 3) for v in rep["L_s_m"]] == [28.367, 31.209, 30.402, 30.0]
+    assert round(rep["deflected"]["tip_sps_m"][1] * 1e3, 2) == -8.01
+
+
+def test_cli_deflect_table(capsys):
+    from cbr.cli import main
+
+    assert main(["deflect", "--mode", "2", "--force-n=0,-0.5", "--lengths-mm", "28.361,31.236,30.408"]) == 0
+    out = capsys.readouterr().out
+    assert "Deflected" in out and "T_py" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["deflect", "--force-n", "1,2,3"],
+    ["deflect", "--lengths-mm", "30,30"],
+    ["restore", "--subsegments", "2", "--force-n=0,-1"],
+    ["deflect", "--force-n=-80,0", "--mode", "2"],
+    ["restore", "--alpha-deg", "-3"],
+])
+def test_cli_bad_input_one_line_exit_2(capsys, argv):
+    from cbr.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error" in err
