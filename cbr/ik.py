@@ -39,7 +39,10 @@ or bending limit, a primal active-set QP (at most ``QP_MAX_ITERATIONS``
 working-set changes) finds the constrained solution.  A final exact check
 (bending is a disk, not a half-plane) projects or backtracks along the
 step, so limits hold exactly; limits are enforced with an inward margin
-``LIMIT_MARGIN`` (1e-12 m or rad).
+``LIMIT_MARGIN`` (1e-12 m or rad).  The projection onto the bending disk
+moves a bending component by at most ``(rate dt)^2 / theta_max``; the
+bending-rate box is tightened by that much (0.15 % at 1 kHz, 2 rad/s,
+75 deg) so the rate limit holds after the projection too.
 
 Singularities: ``manipulability`` is the smallest singular value
 ``sigma_min`` of the weighted task Jacobian.  Below
@@ -71,6 +74,7 @@ __all__ = [
     "QP_MAX_ITERATIONS",
     "QP_TOLERANCE",
     "STALL_STEP",
+    "MIN_STEP_SCALE",
 ]
 
 #: Limits are enforced this far inside (m for strokes, rad for bending), so rounding never crosses them.
@@ -81,6 +85,8 @@ QP_MAX_ITERATIONS = 50
 QP_TOLERANCE = 1e-14
 #: :meth:`DifferentialIK.solve` stops (not converged) when a step moves every coordinate less than this (m or rad).
 STALL_STEP = 1e-14
+#: :meth:`DifferentialIK.solve` stops (not converged) when its line search shortens a step below this fraction.
+MIN_STEP_SCALE = 1e-6
 #: Bisection iterations of the final backtracking (exact limit check), used only in rare corner cases.
 BACKTRACK_ITERATIONS = 40
 
@@ -125,6 +131,7 @@ class IKResult:
     error_orientation_rad: float
     error_weighted_m: float
     steps: list[IKStep] = field(default_factory=list)
+    rejected_steps: int = 0  # steps retried shorter by the line search of solve()
 
 
 def _positive(name: str, v, unit: str) -> float:
@@ -169,7 +176,13 @@ class DifferentialIK:
             if not np.all((vb > 0) & np.isfinite(vb)):
                 raise ParameterError("max_joint_velocity", max_joint_velocity, f"{nvb} finite velocities > 0 (m/s or rad/s)")
         self.max_joint_velocity = vb
-        self._vmax_dt = np.concatenate([vb, np.full(2 * K, self.max_bending_rate_rad_s)]) * self.dt
+        # bending components: the box is tightened by (rate dt)^2 / theta_max, the most the projection onto the
+        # bending disk can move a component (see step), so that the projected step still respects the rate
+        step_b = self.max_bending_rate_rad_s * self.dt
+        theta_max = np.repeat([l.max_bending_rad for l in robot.continuum.limits], 2)
+        self._vmax_dt = np.concatenate([vb * self.dt, step_b * (1.0 - step_b / theta_max)])
+        if not np.all(self._vmax_dt[nvb:] > 0.0):
+            raise ParameterError("max_bending_rate_rad_s * dt", step_b, "less than the smallest bending limit (rad)")
         self._row_w = np.array([wp, wp, wp, wo, wo, wo])
         self._winv = np.concatenate([np.full(nvb, 1.0 / math.sqrt(wb)), np.full(2 * K, 1.0 / math.sqrt(wc))])
         self._lo_pos = base.lower_position_limit_v
@@ -269,11 +282,12 @@ class DifferentialIK:
     # ------------------------------------------------------------------ step
 
     def step(self, q_base: np.ndarray, b: np.ndarray, target_pose_world: np.ndarray | None = None,
-             target_twist_world: np.ndarray | None = None) -> IKStep:
+             target_twist_world: np.ndarray | None = None, step_scale: float = 1.0) -> IKStep:
         """One IK step from ``(q_base (nq,), b (K, 2))`` toward ``target_pose_world`` (4, 4, world <- tip)
         and/or along ``target_twist_world`` (6,: v of the tip point m/s, omega rad/s, world axes).
 
-        With both, the twist is feed-forward and the pose error feedback.  Raises
+        With both, the twist is feed-forward and the pose error feedback.  ``step_scale`` in (0, 1]
+        shortens the limited step (a line search; the shortened step is feasible too).  Raises
         :class:`InfeasibleConfigurationError` if the given configuration violates limits.
         """
         if target_pose_world is None and target_twist_world is None:
@@ -363,6 +377,8 @@ class DifferentialIK:
         if not feasible:
             lim_vel = False
             lim_joint, lim_act, lim_bend, lim_vel, d = self._constrained(Jw, ew, lam2, pos_lo, pos_hi, rows, rhs, kinds)
+        if step_scale != 1.0:
+            d = d * step_scale
         # integrate, then the exact check
         q_new = robot.base.integrate(q, d[:nvb])
         qn = q_new[self._bounded_q]
@@ -451,27 +467,44 @@ class DifferentialIK:
         """Iterate :meth:`step` toward ``target_pose`` (4, 4, world) from ``(q_base0, b0)``.
 
         Converged when the position error <= ``tol`` (m) and the orientation
-        error <= ``tol_orientation_rad`` (default ``tol``, rad); stops (not
-        converged) when a step moves every coordinate less than ``STALL_STEP``
-        (the closest feasible configuration of an unreachable target) or after
-        ``max_iter`` steps.  ``steps`` holds every step when ``keep_steps``.
+        error <= ``tol_orientation_rad`` (default ``tol``, rad).  A step that
+        would not decrease the weighted error is rejected and retried
+        shorter (``step_scale`` halved; doubled again after an accepted step,
+        up to 1), so the weighted error decreases strictly over the accepted
+        steps; ``rejected_steps`` counts the retries (0 when the plain steps
+        decrease the error by themselves).  Stops, not converged, at a
+        stationary point (the closest feasible configuration of an unreachable
+        target): when the step scale falls below ``MIN_STEP_SCALE`` or a step
+        moves every coordinate less than ``STALL_STEP``; or after ``max_iter``
+        steps.  ``steps`` holds every accepted step when ``keep_steps``.
         """
         tol_o = tol if tol_orientation_rad is None else tol_orientation_rad
         q = np.array(q_base0, dtype=float)
         b = np.array(b0, dtype=float).reshape(self.n_segments, 2)
         steps: list[IKStep] = []
         converged = False
+        rejected = 0
+        scale = 1.0
+        ep, eo, ew = self.pose_error(q, b, target_pose)
         it = 0
-        for it in range(1, max_iter + 1):
-            st = self.step(q, b, target_pose)
+        while it < max_iter:
+            if ep <= tol and eo <= tol_o:
+                converged = True
+                break
+            it += 1
+            st = self.step(q, b, target_pose, step_scale=scale)
+            ep_n, eo_n, ew_n = self.pose_error(st.q_base, st.b, target_pose)
+            if not ew_n < ew:
+                rejected += 1
+                scale *= 0.5
+                if scale < MIN_STEP_SCALE:
+                    break
+                continue
             if keep_steps:
                 steps.append(st)
-            if st.error_position_m <= tol and st.error_orientation_rad <= tol_o:
-                converged = True  # the configuration given to this step meets the tolerance: keep it
-                break
             moved = max(float(np.max(np.abs(st.q_dot_base), initial=0.0)), float(np.max(np.abs(st.b_dot)))) * self.dt
-            q, b = st.q_base, st.b
+            q, b, ep, eo, ew = st.q_base, st.b, ep_n, eo_n, ew_n
+            scale = min(1.0, 2.0 * scale)
             if moved < STALL_STEP:
                 break
-        ep, eo, ew = self.pose_error(q, b, target_pose)
-        return IKResult(q, b, converged, it, ep, eo, ew, steps)
+        return IKResult(q, b, converged, it, ep, eo, ew, steps, rejected)
