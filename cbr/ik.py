@@ -208,6 +208,8 @@ class DifferentialIK:
         self._wmat = self._row_w[:, None] * self._winv[None, :]
         self._lam0_2 = self.damping ** 2
         self._lam_max_2 = self.max_damping ** 2
+        # every base coordinate is a bounded 1-DoF joint, q and v in the same order (no fancy indexing)
+        self._all_bounded = bool(base.euclidean and np.array_equal(self._qidx, np.arange(nvb)))
         self._dx = np.empty(6)
         self._jt = np.empty((6, self.nv))
 
@@ -298,15 +300,16 @@ class DifferentialIK:
         if q.shape != (robot.nq_base,) or bf.shape != (2 * self.n_segments,):
             raise ParameterError("configuration", (q_base, b), f"q_base ({robot.nq_base},) and b ({self.n_segments}, 2)")
         # the start must be feasible (then y = 0 is a feasible step)
-        qb = q[self._bounded_q]
+        qb = q if self._all_bounded else q[self._bounded_q]
         pos_lo = self._lo_b - qb  # room to the base position limits, (n_bounded,) <= 0 <= pos_hi
         pos_hi = self._hi_b - qb
         qm, Jq = self._stroke(bf)
         up = self._push_in - qm  # room to the stroke limits (with the margin)
         dn = qm + self._pull_in
-        th = np.hypot(bf[0::2], bf[1::2])
+        bl = bf.tolist()
+        th = np.array([math.hypot(bl[i], bl[i + 1]) for i in range(0, len(bl), 2)])
         if pos_lo.max(initial=-1.0) > 0.0 or pos_hi.min(initial=1.0) < 0.0 \
-                or up.min() < -LIMIT_MARGIN or dn.min() < -LIMIT_MARGIN or (th > self._theta_max).any():
+                or min(up.min(), dn.min()) < -LIMIT_MARGIN or (th > self._theta_max).any():
             raise InfeasibleConfigurationError(self.violations(q, bf))
 
         T, J = robot.tip_pose_and_jacobian(q, bf)
@@ -369,7 +372,7 @@ class DifferentialIK:
                 row[2 * k:2 * k + 2] = bf[2 * k:2 * k + 2] / th[k]
                 rows.append(row); rhs.append(max(room[k], 0.0)); kinds.append("bending")
         bdv = self._bounded
-        db = d[:nvb][bdv]
+        db = d[:nvb] if self._all_bounded else d[:nvb][bdv]
         feasible = bool((db >= pos_lo).all() and (db <= pos_hi).all())
         if feasible and rows:
             feasible = bool((np.array(rows) @ d[nvb:] <= np.array(rhs)).all())
@@ -381,11 +384,12 @@ class DifferentialIK:
             d = d * step_scale
         # integrate, then the exact check
         q_new = robot.base.integrate(q, d[:nvb])
-        qn = q_new[self._bounded_q]
+        qn = q_new if self._all_bounded else q_new[self._bounded_q]
         if (qn < self._lo_b).any() or (qn > self._hi_b).any():  # rounding only
             q_new[self._bounded_q] = np.clip(qn, self._lo_b, self._hi_b)
         b_new = bf + d[nvb:]
-        ok, ok_q, ok_b = self._feasible_continuum(b_new)
+        # no stroke or bending row was within reach of a step: the (linear, circular) limits cannot be crossed
+        ok, ok_q, ok_b = (True, True, True) if (not rows and self._circular) else self._feasible_continuum(b_new)
         if not ok:
             if not ok_b:  # project radially onto the bending disk (an O(dt^2) correction)
                 lim_bend = True
