@@ -63,7 +63,7 @@ __all__ = [
 LOADED_TOL = 1e-12
 #: A solve whose residual stops decreasing below this (ill-conditioned Jacobian) is converged.
 ROUNDING_TOL = 1e-10
-#: Tolerance on the scaled reduced gradient of Eq. (23) (restoration).
+#: Tolerance on the reduced gradient of Eq. (23) relative to its full gradient (restoration).
 OPTIMALITY_TOL = 1e-11
 #: A compressed backbone may carry at most this fraction of its clamped-clamped Euler load.
 BUCKLING_MARGIN = 0.8
@@ -471,8 +471,22 @@ def _chords(u, rows, geom) -> np.ndarray:
     return chords
 
 
+#: The constraint curvature of the SQP is measured by differences every this many iterations.
+_CURVATURE_EVERY = 3
+#: Below this scaled residual the iterations reuse the last Jacobian (chord Newton):
+#: each then costs an evaluation without partials, about a third of one with them.
+CHORD_BELOW = 1e-5
+
+
 def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
-    """Solve prob from u0; returns (u, iterations, residual, multipliers or None). Raises ConvergenceError."""
+    """Solve prob from u0; returns (u, iterations, residual, multipliers or None). Raises ConvergenceError.
+
+    Square problems: Newton.  With d = unknowns - rows > 0 redundancies: a
+    null-space SQP for min Eq. (23) (Newton on the rows plus a Newton step in the
+    d-dimensional null space, the constraint curvature lambda^T c'' Z measured by
+    d directional differences of the analytic Jacobian).  Near the solution the
+    last Jacobian and curvature are reused (chord iterations).
+    """
     u = np.array(u0, float)
     ci, cs = prob.ci, prob.cs
     c, Js = prob.residual(u)
@@ -483,45 +497,63 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     resid = float(np.abs(c).max())
     resid_prev = np.inf
     lam = None
+    fresh = True  # Js (and the curvature) belong to the current point
+    HZ_old = Z_old = None
     for it in range(1, max_iter + 1):
+        if d > 0 and not fresh and resid < LOADED_TOL:
+            # optimality is judged in the null space of the current Jacobian, not a reused one
+            c, Js = prob.residual(u)
+            fresh = True
         try:
             if d == 0:
                 step = np.linalg.solve(Js, -c)
                 opt = 0.0
             else:
-                Q, R = np.linalg.qr(Js.T, mode="complete")
-                Y, Z, R1 = Q[:, :nrow], Q[:, nrow:], R[:nrow]
+                if fresh:
+                    Q, R = np.linalg.qr(Js.T, mode="complete")
+                    Y, Z, R1 = Q[:, :nrow], Q[:, nrow:], R[:nrow]
                 p = -Y @ np.linalg.solve(R1.T, c)
                 _, gyv, Hg = prob.objective(u)
                 lam = np.linalg.solve(R1, Y.T @ gyv)
-                HZ = Hg @ Z
-                for col in range(d):
-                    du = np.zeros_like(u)
-                    du[ci] = _FD_STEP * Z[:, col] * cs
-                    _, Js_eps = prob.residual(u + du)
-                    if Js_eps is None:
-                        _, Js_eps = prob.residual(u - du)
-                        sgn = -1.0
-                    else:
-                        sgn = 1.0
-                    if Js_eps is not None:
-                        HZ[:, col] -= sgn * (Js_eps - Js).T @ lam / _FD_STEP
-                Hr = Z.T @ HZ
-                Hr = 0.5 * (Hr + Hr.T)
-                w, V = np.linalg.eigh(Hr)
-                w = np.maximum(np.abs(w), 1e-8)
+                if fresh and HZ_old is not None and (it % _CURVATURE_EVERY != 1 or resid < LOADED_TOL):
+                    # reuse the measured curvature, carried into the new null basis
+                    HZ = HZ_old @ (Z_old.T @ Z)
+                    Hr = Z.T @ HZ
+                    Hr = 0.5 * (Hr + Hr.T)
+                    w, V = np.linalg.eigh(Hr)
+                    w = np.maximum(np.abs(w), 1e-8)
+                    HZ_old, Z_old = HZ, Z
+                elif fresh:
+                    HZ = Hg @ Z
+                    for col in range(d):
+                        du = np.zeros_like(u)
+                        du[ci] = _FD_STEP * Z[:, col] * cs
+                        _, Js_eps = prob.residual(u + du)
+                        if Js_eps is None:
+                            _, Js_eps = prob.residual(u - du)
+                            sgn = -1.0
+                        else:
+                            sgn = 1.0
+                        if Js_eps is not None:
+                            HZ[:, col] -= sgn * (Js_eps - Js).T @ lam / _FD_STEP
+                    Hr = Z.T @ HZ
+                    Hr = 0.5 * (Hr + Hr.T)
+                    w, V = np.linalg.eigh(Hr)
+                    w = np.maximum(np.abs(w), 1e-8)
+                    HZ_old, Z_old = HZ, Z
                 rg = Z.T @ gyv
-                opt = float(np.abs(rg).max())
+                opt = float(np.abs(rg).max()) / max(1.0, float(np.abs(gyv).max()))
                 h = -V @ ((V.T @ (rg + HZ.T @ p)) / w)
                 step = p + Z @ h
         except np.linalg.LinAlgError:
             raise ConvergenceError("singular Jacobian of the loaded problem", resid, it, float(u[12])) from None
         smax = float(np.abs(step).max())
         if opt < OPTIMALITY_TOL and (
-            (resid < LOADED_TOL and smax < 1e-9)
+            resid < LOADED_TOL
             or (resid < ROUNDING_TOL and it > 3 and resid >= 0.5 * resid_prev)  # stalled at rounding level
         ):
             return u, it, resid, lam
+        chord = resid < CHORD_BELOW and resid < 0.2 * resid_prev
         resid_prev = resid
         t = 1.0
         turn_now = prob.turn_base
@@ -531,12 +563,20 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
             u_new[ci] += t * step * cs
             prob.base_curvature = bc_now
             prob.turn_base = prob.predict_turn_base(u_new - u) if bc_now is not None else turn_now
+            if chord:
+                c_new, _ = prob.residual(u_new, jacobian=False)
+                if c_new is not None and float(np.abs(c_new).max()) < 0.2 * resid:
+                    Js_new = Js
+                    prob.base_curvature = bc_now
+                    break
+                chord = False
             c_new, Js_new = prob.residual(u_new)
             if c_new is not None and (float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8) or t < 1e-3):
                 break
             t *= 0.5
         else:
             raise ConvergenceError("line search failed in the loaded problem", resid, it, float(u[12]))
+        fresh = not chord
         u, c, Js = u_new, c_new, Js_new
         resid = float(np.abs(c).max())
     raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
@@ -638,6 +678,8 @@ def _circular_inverse(L, geom: SubsegmentGeometry):
     return math.hypot(ac, as_), math.atan2(as_, ac)
 
 
+#: Start lengths this close to the requested ones need no homotopy in the lengths (m).
+_SAME_LENGTH_M = 1e-6
 #: Below this circular-model bending angle the lengths are taken as a straight segment (rad).
 _STRAIGHT_RAD = 1e-6
 
@@ -672,8 +714,9 @@ def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentG
     targets = np.zeros(14)
     targets[11:14] = L
     start_wrench = PlanarWrench() if isinstance(start, SubsegmentSolution) else start.wrench
-    L_start = _evaluate(u0, geom, turn, start_wrench, jacobian=False)[0][11:14]
-    if not np.array_equal(L_start, L):
+    L_start = start.length_m[:3] if isinstance(start, SubsegmentSolution) else \
+        _evaluate(u0, geom, turn, start_wrench, jacobian=False)[0][11:14]
+    if np.abs(L_start - L).max() > _SAME_LENGTH_M:
         # the equilibrium with these lengths under the start's load first: a homotopy in the lengths
         def make_l(s):
             t = targets.copy()

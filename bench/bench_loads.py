@@ -1,0 +1,73 @@
+"""Speed of the loaded subsegment solves (issue 3, paper Sec. 5, Table 5 case).
+
+Prints medians (ms) over --repeat runs, for one subsegment (Table 1, mode 2,
+alpha = 30 deg, delta = 15 deg, f_e = (0, -0.5) N):
+  * deflection from the unloaded solution (lengths held, alpha and delta free),
+  * deflection warm-started from the previous load in a sweep (online use),
+  * deflection from a cold start (circular-model angles, homotopy in the lengths),
+  * restoration: orientation, position (paper's variant, shooting on alpha), position-exact,
+  * the cost of one evaluation of the 16 rows with and without their Jacobian.
+Budget (issue 3): deflection or restoration of one subsegment <= 5 ms.
+
+Run:  python bench/bench_loads.py [--repeat N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+
+import cbr
+from cbr import loads
+
+BUDGET_MS = 5.0
+
+
+def median_ms(fun, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fun()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=30)
+    args = ap.parse_args()
+    g = cbr.SubsegmentGeometry()
+    res = cbr.mode2(g)
+    s0 = cbr.solve_subsegment(math.radians(30), math.radians(15), g, res)
+    w = loads.PlanarWrench((0.0, -0.5))
+    L = s0.length_m[:3]
+    d = loads.deflect(L, w, g, start=s0)
+    w2 = loads.PlanarWrench((0.0, -0.51))
+    u = loads._u_from_unloaded(s0)
+    turn = tuple(bool(v) for v in s0.turning)
+    rows = [
+        ("evaluate rows + Jacobian", lambda: loads._evaluate(u, g, turn, w, True), None),
+        ("evaluate rows only", lambda: loads._evaluate(u, g, turn, w, False), None),
+        ("deflect from unloaded", lambda: loads.deflect(L, w, g, start=s0), BUDGET_MS),
+        ("deflect, warm (load +2 %)", lambda: loads.deflect(L, w2, g, start=d), BUDGET_MS),
+        ("deflect, cold start", lambda: loads.deflect(L, w, g), None),
+    ]
+    for t in loads.TARGETS:
+        rows.append((f"restore {t}", lambda t=t: loads.restore(s0.alpha_rad, s0.delta_rad, w, g, res, t, unloaded=s0),
+                     BUDGET_MS))
+    print(f"{'case':<30}{'median ms':>12}{'budget':>10}{'ratio':>8}")
+    for name, fun, budget in rows:
+        rep = max(3, args.repeat // 5) if "cold" in name else args.repeat
+        ms = median_ms(fun, rep)
+        b = f"{budget:.0f}" if budget else "-"
+        ratio = f"{ms / budget:.2f}" if budget else "-"
+        print(f"{name:<30}{ms:>12.2f}{b:>10}{ratio:>8}")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
