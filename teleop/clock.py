@@ -21,8 +21,10 @@ import numpy as np
 
 __all__ = ["SPIN_MARGIN_NS", "RateLoop", "Histogram", "StopFlag", "realtime_setup"]
 
-#: Sleep until this long before the deadline, then spin (ns).
-SPIN_MARGIN_NS = 200_000
+#: Sleep until this long before the deadline, then spin (ns).  With the timer slack of
+#: ``realtime_setup`` a sleep wakes within ~10 us on an idle core, so 60 us suffices; a 200 us margin
+#: costs 20 % of a core per 1 kHz loop, which a 2-core machine running four nodes cannot spare.
+SPIN_MARGIN_NS = 60_000
 #: A tick this many periods late re-bases the schedule.
 MAX_CATCH_UP = 5
 
@@ -100,6 +102,7 @@ class RateLoop:
         self.period_error = Histogram()
         self.compute = Histogram()
         self.first_tick_ns = 0
+        self.late_ns = 0
 
     def wait(self) -> int:
         """Block until the next deadline; return the tick's start time (ns)."""
@@ -113,6 +116,7 @@ class RateLoop:
             if now >= d:
                 break
             time.sleep(0)  # releases the GIL: zenoh's callbacks run during the spin
+        self.late_ns = now - d
         if now - d > MAX_CATCH_UP * self.period_ns:
             self.rebases += 1
             self.deadline = now + self.period_ns

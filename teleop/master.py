@@ -237,7 +237,7 @@ def run_master(config, prefix: str | None, o: MasterOptions, stop: StopFlag,
     node = Node(open_session(config), prefix, "master")
     node.declare(TOPIC_MASTER)
     node.wait_matched(TOPIC_MASTER, MATCH_TIMEOUT_S, stop)
-    loop = RateLoop(int(round(1e9 / o.rate_hz)))
+    loop = RateLoop(int(round(1e9 / o.rate_hz)), spin_margin_ns=0)  # its timing is stamped, not critical
     t0 = time.monotonic_ns()
     seq = 0
     try:

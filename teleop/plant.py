@@ -296,7 +296,7 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
             invalid.add(DecodeError("size", f"{len(c.values)} actuators, expected {3 * plant.K}"))
 
     node.subscribe(TOPIC_Q_CMD, on_cmd)
-    loop = RateLoop(int(round(1e9 / o.rate_hz)))
+    loop = RateLoop(int(round(1e9 / o.rate_hz)), spin_margin_ns=0)  # its timing is stamped, not critical
     dt = 1.0 / o.rate_hz
     tracker_period_ns = int(round(1e9 / o.tracker_rate_hz))
     next_tracker = 0

@@ -33,7 +33,8 @@ Latency: master samples arrive at 500 Hz, ticks run at 1 kHz.  A sample
 waiting for the next tick would add up to 1 ms, so the loop **phase-locks**
 its tick grid to the arrivals: each new sample's wait ``w`` moves the grid by
 ``-clip(PHASE_GAIN (w - PHASE_TARGET_NS), +-PHASE_MAX_SLEW_NS)``; the period
-stays 1 ms on average (same monotonic clock), single periods change by at
+stays 1 ms on average (same monotonic clock; the phase error is circular,
+and only ticks that started on time adjust it), single periods change by at
 most the slew.
 """
 
@@ -85,7 +86,9 @@ STATUS_PERIOD_TICKS = 50  # 20 Hz
 BASE_PERIOD_TICKS = 10  # empty base command at 100 Hz
 PHASE_TARGET_NS = 60_000
 PHASE_GAIN = 0.25
-PHASE_MAX_SLEW_NS = 50_000
+PHASE_MAX_SLEW_NS = 30_000
+#: Adjust the phase only on ticks that started on time (a late tick says nothing about the arrivals).
+PHASE_ON_TIME_NS = 30_000
 
 
 class State(IntEnum):
@@ -408,7 +411,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             with lock:
                 s, rx = master.sample, master.rx_ns
             prx = plant.rx_ns if plant.count else None
-            if opts.phase_lock and s is not None and s.seq != last_mseq:
+            if opts.phase_lock and s is not None and s.seq != last_mseq and loop.late_ns < PHASE_ON_TIME_NS:
                 wait = now - rx
                 if 0 <= wait < period:
                     e = wait - PHASE_TARGET_NS  # circular phase error in (-T/2, T/2]: no drift under random arrivals

@@ -1,0 +1,126 @@
+"""Benchmark of the telemanipulation loop: slave compute per tick, plant step, and a whole session.
+
+    python bench/bench_teleop.py [--seconds 10] [--robot FILE]
+
+Prints medians and percentiles next to the issue's targets: slave loop at
+1 kHz p99 |period error| <= 100 us and <= 0.01 % of periods over 2 ms;
+master-to-command latency across processes p50 <= 0.3 ms, p99 <= 1 ms;
+slave compute per tick <= 300 us.  ``--seconds 60`` gives the 60 s figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+import cbr  # noqa: E402
+from teleop import messages as msg  # noqa: E402
+from teleop.master import ScriptedDevice  # noqa: E402
+from teleop.plant import PlantOptions, TruePlant  # noqa: E402
+from teleop.slave import SlaveController, SlaveOptions, build_controller_robot  # noqa: E402
+
+MS = 1_000_000
+
+
+def _pct(a, p):
+    return float(np.percentile(np.asarray(a), p))
+
+
+def bench_compute(robot_file: str, n: int = 5000) -> dict:
+    """Controller tick + command encoding, in-process (no transport), per tick (us)."""
+    _, robot = build_controller_robot(robot_file, False)
+    ctl = SlaveController(robot, SlaveOptions())
+    dev = ScriptedDevice(robot, "circle")
+    samples = []
+    for i in range(n):
+        d = dev.read(i * 1e-3)
+        samples.append(msg.MasterSample(i, 0, 0, d.position_m, d.quaternion, True, False))
+    dts = []
+    for i, s in enumerate(samples):
+        t0 = time.perf_counter_ns()
+        out = ctl.tick(i * MS, s, i * MS)
+        msg.encode_command(i, 0, s.seq, 0, int(out.state), out.flags, out.target_p, out.target_quat, out.q_m)
+        dts.append((time.perf_counter_ns() - t0) / 1e3)
+    dts = dts[100:]
+    return {"p50_us": _pct(dts, 50), "p99_us": _pct(dts, 99), "max_us": max(dts)}
+
+
+def bench_plant(robot_file: str, n: int = 5000) -> dict:
+    desc = cbr.load_robot(robot_file)
+    t0 = time.perf_counter()
+    plant = TruePlant(desc, PlantOptions(), log=open(os.devnull, "w"))
+    build = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(-2e-3, 2e-3, size=(n, 3 * plant.K)).tolist()
+    dts = []
+    for q in qs:
+        t0 = time.perf_counter_ns()
+        plant.step(q, 1e-3)
+        dts.append((time.perf_counter_ns() - t0) / 1e3)
+    inv = plant.inverses[0]
+    # one exact solve, for comparison
+    seg = desc.build("exact", plant=True).segments[0] if plant.K == 1 else None
+    solve_ms = []
+    if seg is not None:
+        for th in (0.2, 0.6, 1.0):
+            t0 = time.perf_counter()
+            seg.q_m((th * math.cos(0.4), th * math.sin(0.4)))
+            solve_ms.append((time.perf_counter() - t0) * 1e3)
+    return {"step_p50_us": _pct(dts, 50), "step_p99_us": _pct(dts, 99), "table_s": build,
+            "table_from_cache": bool(inv and inv.from_cache), "exact_solve_ms": solve_ms}
+
+
+def bench_session(robot_file: str, seconds: float) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "s.json")
+        r = subprocess.run([sys.executable, "-m", "teleop.cli", "session", "--seconds", str(seconds), "--robot",
+                            robot_file, "--summary-json", path], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"session failed: {r.stderr[-2000:]}")
+        with open(path) as fh:
+            return json.load(fh)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml")
+    a = ap.parse_args()
+    c = bench_compute(a.robot)
+    p = bench_plant(a.robot)
+    s = bench_session(a.robot, a.seconds)
+    pe, la = s["period_error_us"], s["latency_us"]
+    rows = [
+        ("slave compute per tick, in-process (p50 / p99)", f"{c['p50_us']:.0f} / {c['p99_us']:.0f} us", "<= 300 us"),
+        ("slave compute per tick, in session (p50 / p99)",
+         f"{s['compute_us']['p50']:.0f} / {s['compute_us']['p99']:.0f} us", "<= 300 us"),
+        ("plant step (p50 / p99)", f"{p['step_p50_us']:.1f} / {p['step_p99_us']:.1f} us", "< 1000 us"),
+        ("plant exact table", f"{p['table_s']:.2f} s" + (" (cache)" if p["table_from_cache"] else " (built)"), ""),
+        ("one exact solve", ", ".join(f"{v:.1f}" for v in p["exact_solve_ms"]) + " ms", "(why the table)"),
+        (f"slave loop rate ({a.seconds:g} s session)", f"{s['loop_rate_hz']:.2f} Hz", "1000 Hz"),
+        ("|period error| p50 / p99 / max", f"{pe['p50']:.0f} / {pe['p99']:.0f} / {pe['max']:.0f} us", "p99 <= 100 us"),
+        ("periods over 2 ms", f"{100 * s['periods_over_2ms_fraction']:.3f} %", "<= 0.01 %"),
+        ("master-to-command latency p50 / p99", f"{la['p50']:.0f} / {la['p99']:.0f} us", "300 / 1000 us"),
+        ("tracking RMS (true tip vs target)", f"{s['tracking_rms']['position_m'] * 1e3:.3f} mm", ""),
+        ("messages published / invalid / dropped",
+         f"{s['messages']['published']} / {s['messages']['invalid']} / {s['messages']['dropped']}", ""),
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    print(f"{'quantity':<{w0}}  {'measured':<{w1}}  target")
+    for r in rows:
+        print(f"{r[0]:<{w0}}  {r[1]:<{w1}}  {r[2]}")
+
+
+if __name__ == "__main__":
+    main()
