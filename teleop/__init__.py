@@ -1,4 +1,13 @@
-"""teleop: the telemanipulation pipeline (master, slave controller, plant over zenoh).
+"""teleop: master-slave telemanipulation of continuum robots over zenoh, on the models of :mod:`cbr`.
 
-Not built yet; the model it will run on is :mod:`cbr`.
+Nodes (each its own process, ``teleop master|slave|plant|record``; all together ``teleop session``):
+
+* :mod:`teleop.master`: operator device adapters (scripted circle/figure8, CSV file, keyboard) at 500 Hz;
+* :mod:`teleop.slave`: the 1 kHz controller (dVRK semantics, limits, watchdog, DLS follower);
+* :mod:`teleop.plant`: the simulated robot (exact model by table), state at 1 kHz, tracker at 60 Hz;
+* :mod:`teleop.recorder`: every topic to MCAP; :mod:`teleop.session`: orchestration and summary.
+
+Messages: :mod:`teleop.messages` and docs/messages.md; transport: :mod:`teleop.transport`.
 """
+
+__all__ = ["messages", "transport", "clock", "geometry", "master", "slave", "plant", "recorder", "session", "errors"]
