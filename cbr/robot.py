@@ -10,8 +10,10 @@ the loaded :class:`RobotDescription` is SI.  Layout of a file::
     description = "..."                # optional
     illustrative = ["segments[0].limits.pull_stroke_mm", ...]   # values not from the paper
 
-    [base]                             # optional: rigid base pose in the world
-    position_mm = [0.0, 0.0, 0.0]
+    [base]                             # optional: the rigid base (issue: Pinocchio base)
+    urdf = "base/stage4.urdf"          # optional: URDF of the base, relative to this file
+    attach_frame = "cbr_mount"         # required with urdf: the frame carrying the BDS
+    position_mm = [0.0, 0.0, 0.0]      # pose of the BDS in the attach frame (in the world without urdf)
     rpy_deg = [0.0, 0.0, 0.0]          # roll, pitch, yaw (x, y, z fixed axes)
 
     [[segments]]                       # base to tip, segments[0] proximal
@@ -113,6 +115,10 @@ class RobotDescription:
     base_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     illustrative: tuple[str, ...] = field(default_factory=tuple)
     source: str = "<dict>"
+    #: absolute path of the base URDF, or None for a fixed base
+    base_urdf: str | None = None
+    #: the URDF frame the BDS is attached to (with ``base_urdf``)
+    base_attach_frame: str | None = None
 
     def build(self, model: str = "circular", plant: bool = False, resolution: Resolution | None = None) -> MultiSegmentRobot:
         """The :class:`MultiSegmentRobot` of this description.
@@ -366,12 +372,28 @@ def parse_robot(data: dict, source: str = "<dict>") -> RobotDescription:
                     c.add(f"illustrative[{i}]", p, "the path of a key present in this file")
             illus = v
     pos, rpy = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    if "base" in data and c.table("base", data["base"], (), ("position_mm", "rpy_deg")):
+    urdf, frame = None, None
+    if "base" in data and c.table("base", data["base"], (), ("position_mm", "rpy_deg", "urdf", "attach_frame")):
         b = data["base"]
         if "position_mm" in b:
             pos = c.numbers("base.position_mm", b["position_mm"], 3, unit="mm") or pos
         if "rpy_deg" in b:
             rpy = c.numbers("base.rpy_deg", b["rpy_deg"], 3, lo=-360.0, hi=360.0, unit="deg") or rpy
+        if "urdf" in b:
+            u = c.string("base.urdf", b["urdf"])
+            if u is not None:
+                here = Path(source).parent if source not in ("<dict>", "") else Path.cwd()
+                p = (here / u).resolve()
+                if not p.is_file():
+                    c.add("base.urdf", u, f"an existing URDF file (relative to {here})")
+                else:
+                    urdf = str(p)
+            if "attach_frame" not in b:
+                c.add("base.attach_frame", None, "the URDF frame carrying the BDS (required with base.urdf)")
+        if "attach_frame" in b:
+            frame = c.string("base.attach_frame", b["attach_frame"])
+            if "urdf" not in b:
+                c.add("base.attach_frame", b["attach_frame"], "no attach_frame without base.urdf")
     segs = []
     if "segments" in data:
         s = data["segments"]
@@ -384,7 +406,7 @@ def parse_robot(data: dict, source: str = "<dict>") -> RobotDescription:
     if c.problems:
         raise RobotFileError(source, c.problems)
     return RobotDescription(name, desc, tuple(segs), tuple(v * 1e-3 for v in pos),
-                            tuple(math.radians(v) for v in rpy), tuple(illus), source)
+                            tuple(math.radians(v) for v in rpy), tuple(illus), source, urdf, frame)
 
 
 def load_robot(path: str | Path) -> RobotDescription:

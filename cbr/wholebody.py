@@ -95,15 +95,22 @@ class WholeBodyRobot:
         self._jac = np.zeros((6, self.nv))
 
     @classmethod
-    def from_description(cls, description, urdf_path: str | Path, attach_frame: str, *, model: str = "circular",
-                         plant: bool = False, package_dirs: Sequence[str | Path] | None = None,
+    def from_description(cls, description, urdf_path: str | Path | None = None, attach_frame: str | None = None, *,
+                         model: str = "circular", plant: bool = False,
+                         package_dirs: Sequence[str | Path] | None = None,
                          geometry: bool = True) -> "WholeBodyRobot":
         """Build from a :class:`cbr.robot.RobotDescription` and a URDF.
 
-        The description's ``[base]`` pose (``position_mm``, ``rpy_deg``) is
-        applied as the mount ``T_attach_bds`` (pose of the BDS in the attach
-        frame).
+        The URDF and attach frame default to the description's ``[base]``
+        ``urdf`` and ``attach_frame``; its pose (``position_mm``, ``rpy_deg``)
+        is applied as the mount ``T_attach_bds`` (pose of the BDS in the
+        attach frame).
         """
+        urdf_path = urdf_path if urdf_path is not None else description.base_urdf
+        attach_frame = attach_frame if attach_frame is not None else description.base_attach_frame
+        if urdf_path is None or attach_frame is None:
+            raise ParameterError("base.urdf", urdf_path,
+                                 f"a URDF and attach frame, given or in {description.source}'s [base] table")
         mount = transform_from_position_rpy(description.base_position_m, description.base_rpy_rad)
         base = load_base(urdf_path, attach_frame, package_dirs=package_dirs, transform_attach_from_bds=mount,
                          geometry=geometry)

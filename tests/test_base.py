@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -257,3 +258,34 @@ def test_bad_configuration_is_a_parameter_error():
         robot.forward_kinematics(np.zeros(3), np.zeros((2, 2)))
     with pytest.raises(cbr.ParameterError, match="bending vectors"):
         robot.forward_kinematics(np.zeros(4), np.zeros(3))
+
+
+def test_robot_description_names_its_base():
+    """Every shipped robot names a base URDF and attach frame that load (issue: base from the description)."""
+    import glob
+
+    import cbr
+    from cbr.wholebody import WholeBodyRobot
+
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "robots", "*.toml"))):
+        desc = cbr.load_robot(path)
+        assert desc.base_urdf is not None and desc.base_attach_frame == "cbr_mount", path
+        robot = WholeBodyRobot.from_description(desc, geometry=False)
+        T, J = robot.tip_pose_and_jacobian(np.zeros(robot.nq_base), np.zeros((robot.n_segments, 2)))
+        assert np.all(np.isfinite(T)) and J.shape == (6, robot.nv_base + 2 * robot.n_segments)
+
+
+def test_robot_description_base_errors_name_the_field(tmp_path):
+    import cbr
+    from cbr.robot import RobotFileError
+
+    src = open(os.path.join(os.path.dirname(__file__), "..", "robots", "xu_simaan_7p5mm.toml")).read()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(src.replace('urdf = "base/stage4.urdf"', 'urdf = "nope.urdf"'))
+    with pytest.raises(RobotFileError) as info:
+        cbr.load_robot(bad)
+    assert any(p.path == "base.urdf" for p in info.value.problems)
+    bad.write_text(src.replace('attach_frame = "cbr_mount"\n', ""))
+    with pytest.raises(RobotFileError) as info:
+        cbr.load_robot(bad)
+    assert any(p.path == "base.attach_frame" for p in info.value.problems)

@@ -43,7 +43,7 @@ def _base():
 
 def _problems(data):
     with pytest.raises(RobotFileError) as e:
-        parse_robot(data, "test.toml")
+        parse_robot(data, str(ROBOTS / "test.toml"))  # resolve base.urdf like a file in robots/
     return {p.path: p for p in e.value.problems}
 
 
