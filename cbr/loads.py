@@ -70,6 +70,8 @@ BUCKLING_MARGIN = 0.8
 #: Restoration targets: Eq. (40); Eq. (41) as the paper solves it (T_py only); Eq. (41) exactly.
 TARGETS = ("orientation", "position", "position-exact")
 _MAX_ITER = 50
+#: A solve whose residual has not dropped tenfold in this many iterations has failed.
+_STALL_ITER = 10
 _FD_STEP = 1e-7
 #: Force below which a backbone's Cartesian force is nudged off zero (the partials divide by f).
 _F_FLOOR = 1e-13
@@ -498,6 +500,7 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     resid_prev = np.inf
     lam = None
     fresh = True  # Js (and the curvature) belong to the current point
+    history = [resid]
     HZ_old = Z_old = None
     for it in range(1, max_iter + 1):
         if d > 0 and not fresh and resid < LOADED_TOL:
@@ -579,6 +582,9 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
         fresh = not chord
         u, c, Js = u_new, c_new, Js_new
         resid = float(np.abs(c).max())
+        history.append(resid)
+        if it > _STALL_ITER and resid > ROUNDING_TOL and resid > 0.1 * history[-_STALL_ITER - 1]:
+            raise ConvergenceError("loaded subsegment solve stalled", resid, it, float(u[12]))
     raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
 
 
@@ -632,7 +638,8 @@ def _homotopy(make_problem, u0, fail):
             prob.turn_base = turn  # carried along: a turning point may have passed a base
         try:
             u_new, it, resid, lam = _solve(prob, u)
-            jump = float(np.abs(u_new[12:14] - u[12:14]).max())
+            ang = list(getattr(prob, "angle_cols", (_C_A, _C_D)))
+            jump = float(np.abs(u_new[ang] - u[ang]).max())
             if jump > MAX_ANGLE_STEP_RAD:
                 raise ConvergenceError(f"angle jump of {jump:.3g} rad (another branch)", resid, it, float(u_new[12]))
         except ConvergenceError as exc:
@@ -728,7 +735,8 @@ def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentG
                                     f"from the start to {tuple(L)} m", getattr(exc, "residual", float("nan")),
                                     getattr(exc, "iterations", 0), exc.alpha_rad)
 
-        u0 = _homotopy(make_l, u0, fail_l)[1]
+        prob_l, u0 = _homotopy(make_l, u0, fail_l)[:2]
+        turn = prob_l.turn_base
 
     def make(s):
         w = start_wrench.scaled(1.0 - s)

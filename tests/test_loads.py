@@ -333,7 +333,7 @@ def test_cli_deflect_table(capsys):
     ["deflect", "--force-n", "1,2,3"],
     ["deflect", "--lengths-mm", "30,30"],
     ["restore", "--subsegments", "2", "--force-n=0,-1"],
-    ["deflect", "--force-n=-80,0", "--mode", "2"],
+    ["deflect", "--force-n=nan,0", "--mode", "2"],
     ["restore", "--alpha-deg", "-3"],
 ])
 def test_cli_bad_input_one_line_exit_2(capsys, argv):
@@ -342,3 +342,73 @@ def test_cli_bad_input_one_line_exit_2(capsys, argv):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "error" in err
+
+
+# ---------------------------------------------------------------------------
+# Segments of n subsegments (cbr.loads_segment)
+# ---------------------------------------------------------------------------
+
+from cbr import loads_segment as LS  # noqa: E402
+from cbr.segment import SegmentGeometry, solve_segment  # noqa: E402
+
+
+def test_segment_of_one_equals_the_subsegment_solve(unloaded, deflected):
+    G = SegmentGeometry((30e-3,))
+    S = solve_segment(math.radians(30), math.radians(15), G, RES2)
+    d = LS.deflect_segment(S.backbone_lengths_m[:3], LOAD, G, S, "subsegment")
+    assert abs(d.alpha_rad[0] - deflected.alpha_rad) < 1e-12
+    assert abs(d.delta_rad - deflected.delta_rad) < 1e-12
+    np.testing.assert_allclose(d.tip_position_base_m, deflected.tip_position_sps_m[:2], atol=1e-15)
+
+
+@pytest.mark.parametrize("frame", LS.WRENCH_FRAMES)
+@pytest.mark.parametrize("target", ["lengths", "orientation", "position-exact"])
+def test_segment_jacobian_matches_central_differences(frame, target):
+    G = SegmentGeometry((20e-3, 25e-3, 30e-3))
+    S = solve_segment(math.radians(20), math.radians(40), G, RES2)
+    U, turn = LS._u_segment(S)
+    U[:-1] *= 1.0 + 0.01 * np.sin(np.arange(len(U) - 1))  # off the solution
+    w = PlanarWrench((0.3, -0.7), 0.004)
+    prob = LS._SegmentProblem(G, turn, w, frame, target, [0.03, 0.03, 0.03][: {"lengths": 3, "orientation": 1,
+                                                                                   "position-exact": 2}[target]],
+                              True, RES2)
+    _, J, _, _ = prob.evaluate(U)
+    cs = np.concatenate([np.tile(loads._scales(G.subsegment(1))[1][:13], 3), [1.0]])
+    for k in range(len(U)):
+        h = 1e-6 * cs[k]
+        up, um = U.copy(), U.copy()
+        up[k] += h
+        um[k] -= h
+        fd = (prob.evaluate(up, False)[0] - prob.evaluate(um, False)[0]) / (2 * h)
+        assert np.abs((J[:, k] - fd) * cs[k] / prob.rs).max() < 1e-5, k
+
+
+@pytest.mark.parametrize("n", [2, 3, 10])
+def test_segment_round_trips(n):
+    G = SegmentGeometry.uniform(n, 30e-3 / n) if n != 3 else SegmentGeometry((8e-3, 10e-3, 12e-3))
+    S = solve_segment(math.radians(30 / n), math.radians(15), G, RES2)
+    w = PlanarWrench((0.0, -0.3))
+    for frame in LS.WRENCH_FRAMES:
+        r = LS.restore_segment(S, w, "orientation", RES2, frame)
+        assert abs(r.delta_rad - S.delta_rad) < 1e-14
+        f = LS.deflect_segment(r.backbone_lengths_m[:3], w, G, S, frame)
+        assert abs(f.alpha_rad.sum() - S.alpha_rad.sum()) < 1e-9
+        assert abs(f.delta_rad - S.delta_rad) < 1e-9
+    if n == 2:
+        r = LS.restore_segment(S, w, "position-exact", RES2, "base")
+        f = LS.deflect_segment(r.backbone_lengths_m[:3], w, G, S, "base")
+        assert np.abs(f.tip_position_m - S.tip_position_m).max() / G.length_m < 1e-9
+    # no load: forward kinematics of the unloaded lengths from another start
+    other = solve_segment(math.radians(30 / n) * 1.05, math.radians(17), G, RES2)
+    z = LS.deflect_segment(S.backbone_lengths_m[:3], PlanarWrench(), G, other, "base")
+    assert np.abs(z.alpha_rad - S.alpha_rad).max() < 1e-10
+    assert abs(z.delta_rad - S.delta_rad) < 1e-10
+
+
+def test_segment_load_moves_the_subsegments_unequally():
+    """With sliding secondaries a tip force redistributes the bend among the subsegments."""
+    G = SegmentGeometry.uniform(2, 15e-3)
+    S = solve_segment(math.radians(15), math.radians(15), G, RES2)
+    d = LS.deflect_segment(S.backbone_lengths_m[:3], PlanarWrench((0.0, -0.5)), G, S, "base")
+    assert abs(d.alpha_rad[0] - d.alpha_rad[1]) > 1e-3
+    np.testing.assert_allclose(d.backbone_lengths_m[:3], S.backbone_lengths_m[:3], atol=1e-14)
