@@ -41,7 +41,7 @@ def _add_load_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--force-n", default="0,0", metavar="FX,FY",
                    help="force at the primary's tip, N, components along x_s, y_s (default 0,0; Table 5: 0,-0.5)")
     g.add_argument("--moment-nm", type=float, default=0.0, help="moment about z_s, N m (default 0)")
-    g.add_argument("--wrench-frame", choices=("base", "subsegment"), default="subsegment",
+    g.add_argument("--wrench-frame", choices=("base", "subsegment"), default="base",
                    help="subsegment: SPS of the distal subsegment (Table 5); base: the proximal SPS, fixed in the "
                         "BDS (x_s = z_b, y_s = -x_1); the same frame for one subsegment")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -55,11 +55,44 @@ def _setup(args):
 
     _check_cli_angles(args)
     geom, res = _build(args)
-    if geom.n != 1:
-        raise ParameterError("--subsegments", geom.n, "1 (loaded segments of n >= 2 subsegments are not implemented yet)")
     f = _floats(args.force_n, "--force-n", (2,))
     wrench = PlanarWrench((f[0], f[1]), args.moment_nm)
-    return geom.subsegment(1), res, wrench
+    if geom.n > 1 and getattr(args, "target", None) == "position":
+        raise ParameterError("--target", "position", "orientation or position-exact for --subsegments > 1")
+    if geom.n > 1 and args.plot:
+        raise ParameterError("--plot", args.plot, "one subsegment only (--subsegments 1)")
+    return geom, res, wrench
+
+
+def _segment_state(sol) -> dict:
+    """JSON/table fields of a SegmentSolution or LoadedSegment: distal subsegment's loads, totals, tip."""
+    import numpy as np
+
+    from .segment import SegmentSolution
+
+    subs = sol.subsegments
+    d = subs[0]
+    L = sol.backbone_lengths_m
+    if isinstance(sol, SegmentSolution):
+        from .loads_segment import _as_loaded_like, _tip
+
+        tip_b = _tip(_as_loaded_like(sol))
+    else:
+        tip_b = sol.tip_position_base_m
+    return {
+        "alpha_rad": [float(s.alpha_rad) for s in subs],
+        "delta_rad": float(sol.delta_rad),
+        "tip_m": np.asarray(sol.tip_position_m).tolist(),
+        "tip_sps_m": [float(tip_b[0]), float(tip_b[1])],
+        "L_s_m": [float(v) for v in L],
+        "q_m": [float(v - L[3]) for v in L[:3]],
+        "f_N": [float(v) for v in d.f_n],
+        "phi_rad": [float(v) for v in d.phi_rad],
+        "m_Nm": [float(v) for v in d.m_nm],
+        "subsegments": [{"t": t + 1, "alpha_rad": float(s.alpha_rad), "f_N": [float(v) for v in s.f_n],
+                         "phi_rad": [float(v) for v in s.phi_rad], "m_Nm": [float(v) for v in s.m_nm],
+                         "L_s_m": [float(v) for v in s.length_m]} for t, s in enumerate(subs)],
+    }
 
 
 def _state(sol) -> dict:
@@ -84,15 +117,15 @@ def _state(sol) -> dict:
     }
 
 
-def _table(columns: list[tuple[str, dict]], wrench) -> str:
+def _table(columns: list[tuple[str, dict]], wrench, frame: str = "base") -> str:
     head = f"{'':<10}" + "".join(f"{name:>22}" for name, _ in columns)
-    lines = [f"f_e = ({wrench.force_n[0]:g}, {wrench.force_n[1]:g}) N, m_e = {wrench.moment_nm:g} N m (SPS); "
-             "lengths and tip in mm", head]
+    lines = [f"f_e = ({wrench.force_n[0]:g}, {wrench.force_n[1]:g}) N, m_e = {wrench.moment_nm:g} N m "
+             f"({frame} frame); alpha: total bend; tip G_p in the proximal SPS; total lengths; mm", head]
 
     def row(label, values, fmt):
         lines.append(f"{label:<10}" + "".join(f"{v:>22{fmt}}" for v in values))
 
-    row("alpha deg", [math.degrees(c["alpha_rad"][0]) for _, c in columns], ".4f")
+    row("alpha deg", [math.degrees(sum(c["alpha_rad"])) for _, c in columns], ".4f")
     row("delta deg", [math.degrees(c["delta_rad"]) for _, c in columns], ".4f")
     row("T_px", [c["tip_sps_m"][0] * 1e3 for _, c in columns], ".4f")
     row("T_py", [c["tip_sps_m"][1] * 1e3 for _, c in columns], ".4f")
@@ -178,7 +211,7 @@ def _run(args, prog: str, work) -> int:
             rep[name.lower().replace(" ", "_")] = st
         print(json.dumps(rep))
     else:
-        print(_table(columns, wrench))
+        print(_table(columns, wrench, args.wrench_frame))
         if args.plot:
             print(f"plot written to {args.plot}")
     return 0
@@ -191,6 +224,9 @@ def _cmd_deflect(args) -> int:
         from .subsegment import solve_subsegment
 
         geom, res, wrench = _setup(args)
+        if geom.n > 1:
+            return _deflect_segment(args, geom, res, wrench)
+        geom = geom.subsegment(1)
         if args.lengths_mm is not None:
             L = [v * 1e-3 for v in _floats(args.lengths_mm, "--lengths-mm", (3,))]
             free = deflect(L, PlanarWrench(), geom)
@@ -212,6 +248,9 @@ def _cmd_restore(args) -> int:
         from .subsegment import solve_subsegment
 
         geom, res, wrench = _setup(args)
+        if geom.n > 1:
+            return _restore_segment(args, geom, res, wrench)
+        geom = geom.subsegment(1)
         s0 = solve_subsegment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
         dfl = deflect(s0.length_m[:3], wrench, geom, start=s0)
         sol = restore(s0.alpha_rad, s0.delta_rad, wrench, geom, res, args.target, unloaded=s0)
@@ -222,3 +261,33 @@ def _cmd_restore(args) -> int:
                 wrench, geom, st)
 
     return _run(args, "cbr restore", work)
+
+
+def _deflect_segment(args, geom, res, wrench):
+    from .cli import _floats
+    from .loads import PlanarWrench
+    from .loads_segment import deflect_segment
+    from .segment import solve_segment
+
+    S = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
+    none = S
+    if args.lengths_mm is not None:
+        L = [v * 1e-3 for v in _floats(args.lengths_mm, "--lengths-mm", (3,))]
+        none = deflect_segment(L, PlanarWrench(), geom, S, args.wrench_frame)
+    else:
+        L = S.backbone_lengths_m[:3]
+    sol = deflect_segment(L, wrench, geom, none, args.wrench_frame)
+    st = _segment_state(sol)
+    return [("No load", _segment_state(none)), ("Deflected", st)], wrench, geom, st
+
+
+def _restore_segment(args, geom, res, wrench):
+    from .loads_segment import deflect_segment, restore_segment
+    from .segment import solve_segment
+
+    S = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
+    dfl = deflect_segment(S.backbone_lengths_m[:3], wrench, geom, S, args.wrench_frame)
+    sol = restore_segment(S, wrench, args.target, res, args.wrench_frame)
+    st = _segment_state(sol)
+    label = {"orientation": "Orientation restored", "position-exact": "Position exact"}[args.target]
+    return ([("No load", _segment_state(S)), ("Deflected", _segment_state(dfl)), (label, st)], wrench, geom, st)

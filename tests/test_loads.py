@@ -332,7 +332,7 @@ def test_cli_deflect_table(capsys):
 @pytest.mark.parametrize("argv", [
     ["deflect", "--force-n", "1,2,3"],
     ["deflect", "--lengths-mm", "30,30"],
-    ["restore", "--subsegments", "2", "--force-n=0,-1"],
+    ["restore", "--subsegments", "2", "--target", "position"],
     ["deflect", "--force-n=nan,0", "--mode", "2"],
     ["restore", "--alpha-deg", "-3"],
 ])
@@ -412,3 +412,16 @@ def test_segment_load_moves_the_subsegments_unequally():
     d = LS.deflect_segment(S.backbone_lengths_m[:3], PlanarWrench((0.0, -0.5)), G, S, "base")
     assert abs(d.alpha_rad[0] - d.alpha_rad[1]) > 1e-3
     np.testing.assert_allclose(d.backbone_lengths_m[:3], S.backbone_lengths_m[:3], atol=1e-14)
+
+
+def test_cli_segment_restore_json(capsys):
+    from cbr.cli import main
+    import json
+
+    argv = ["restore", "--subsegments", "2", "--subsegment-length-mm", "15", "--alpha-deg", "15", "--mode", "2",
+            "--force-n=0,-0.3", "--wrench-frame", "subsegment", "--json"]
+    assert main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert len(rep["alpha_rad"]) == 2
+    assert abs(sum(rep["alpha_rad"]) - math.radians(30)) < 1e-9
+    assert abs(sum(rep["no_load"]["alpha_rad"]) - math.radians(30)) < 1e-9
