@@ -41,7 +41,8 @@ from .errors import ConvergenceError, ParameterError
 from .params import Resolution, mode2
 from .segment import SegmentGeometry, SegmentSolution, rotation_bds_from_sps, solve_segment
 
-__all__ = ["LoadedSegment", "deflect_segment", "restore_segment", "SEGMENT_TARGETS", "WRENCH_FRAMES"]
+__all__ = ["LoadedSegment", "deflect_segment", "deflect_segment_delta_held", "restore_segment", "potential_energy_j",
+           "SEGMENT_TARGETS", "WRENCH_FRAMES"]
 
 SEGMENT_TARGETS = ("orientation", "position-exact")
 #: "base": the proximal SPS^(n), fixed in the BDS; "subsegment": SPS^(1) of the distal subsegment.
@@ -103,6 +104,30 @@ class LoadedSegment:
         return rotation_bds_from_sps(self.delta_rad) @ np.array([p[0], p[1], 0.0])
 
 
+def potential_energy_j(sol: "LoadedSegment") -> float:
+    """Elastic energy of every backbone minus the work of the dead wrench (force at G_p^(1),
+    moment turning with the end disk by -sum alpha), J."""
+    U = sum(s.elastic_energy_j for s in sol.subsegments)
+    f = np.array(sol.wrench.force_n)
+    if sol.wrench_frame == "subsegment":
+        f = _rz(-float(sol.alpha_rad[1:].sum())) @ f
+    return float(U - f @ sol.tip_position_base_m + sol.wrench.moment_nm * sol.alpha_rad.sum())
+
+
+def deflect_segment_delta_held(lengths_m, delta_rad: float, wrench: _L.PlanarWrench, start: "LoadedSegment"):
+    """Eq. (42) with delta held and the Q_delta row dropped; returns (LoadedSegment, sum Q_delta).
+
+    For the energy check of the out-of-plane condition."""
+    geom = start.geometry
+    U0, turn = _u_loaded(start)
+    L = _L._check_lengths(lengths_m)
+    prob = _SegmentProblem(geom, turn, wrench, start.wrench_frame, "lengths", L, False, None, float(delta_rad),
+                           drop_q_delta=True)
+    U, it, resid, _ = _L._solve(prob, U0)
+    prob.residual(U, jacobian=False)
+    return _result(prob, U, it, resid), prob.q_delta
+
+
 def _tip(subs) -> np.ndarray:
     n = len(subs)
     A = 0.0
@@ -118,7 +143,8 @@ class _SegmentProblem:
     """The rows above for given active row groups; the interface of :class:`cbr.loads._Problem`."""
 
     def __init__(self, geom: SegmentGeometry, turn_base, wrench: _L.PlanarWrench, frame: str, target: str,
-                 target_value, free_delta: bool, resolution: Resolution | None = None, delta_fixed=None):
+                 target_value, free_delta: bool, resolution: Resolution | None = None, delta_fixed=None,
+                 drop_q_delta: bool = False):
         self.geom, self.n = geom, geom.n
         self.sub_geom = [geom.subsegment(t) for t in range(1, geom.n + 1)]
         self.turn_base = tuple(tuple(bool(v) for v in tb) for tb in turn_base)
@@ -127,6 +153,7 @@ class _SegmentProblem:
         self.resolution = resolution
         self.free_delta = free_delta
         self.delta_fixed = delta_fixed
+        self.drop_q_delta = drop_q_delta
         n = self.n
         N = 13 * n + 1
         self.ci = np.arange(N) if free_delta else np.arange(N - 1)
@@ -137,7 +164,7 @@ class _SegmentProblem:
         rs = []
         for t in range(n):
             rs += [sF, sF, sM] + [Lsub] * 7
-        rs += [sF] * (3 * (n - 1)) + [sM]
+        rs += [sF] * (3 * (n - 1)) + ([] if drop_q_delta else [sM])
         Ltot = geom.length_m
         rs += {"lengths": [Ltot] * 3, "orientation": [1.0], "position-exact": [Ltot, Ltot]}[target]
         self.rs = np.array(rs)
@@ -221,8 +248,10 @@ class _SegmentProblem:
                     row[13 * t + 12] = -gx * sa - gy * ca
                     row[13 * (t - 1) + i] = -1.0
                     Jr.append(row[None, :])
-        rows.append(sum(loc_rows[t][3] for t in range(n)))
-        if jacobian:
+        self.q_delta = float(sum(loc_rows[t][3] for t in range(n)))
+        if not self.drop_q_delta:
+            rows.append(self.q_delta)
+        if jacobian and not self.drop_q_delta:
             row = np.zeros(N)
             for t in range(n):
                 row[13 * t:13 * t + 13] += loc_J[t][3, :13]

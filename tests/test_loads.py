@@ -425,3 +425,27 @@ def test_cli_segment_restore_json(capsys):
     assert len(rep["alpha_rad"]) == 2
     assert abs(sum(rep["alpha_rad"]) - math.radians(30)) < 1e-9
     assert abs(sum(rep["no_load"]["alpha_rad"]) - math.radians(30)) < 1e-9
+
+
+def _segment_energy_slope(G, w, off=0.02, h=1e-4):
+    S = solve_segment(math.radians(15), math.radians(15), G, RES2)
+    d = LS.deflect_segment(S.backbone_lengths_m[:3], w, G, S, "base")
+    L = S.backbone_lengths_m[:3]
+    lo, _ = LS.deflect_segment_delta_held(L, d.delta_rad + off - h, w, d)
+    _, q = LS.deflect_segment_delta_held(L, d.delta_rad + off, w, d)
+    hi, _ = LS.deflect_segment_delta_held(L, d.delta_rad + off + h, w, d)
+    return (LS.potential_energy_j(hi) - LS.potential_energy_j(lo)) / (2 * h), q
+
+
+def test_segment_q_delta_is_the_energy_slope_for_equal_subsegments():
+    dpi, q = _segment_energy_slope(SegmentGeometry((15e-3, 15e-3)), PlanarWrench((0.5, 0.0)))
+    assert abs(dpi / q - 1) < 2e-5
+
+
+def test_paper_spacer_condition_is_not_variational_for_unequal_subsegments():
+    """Finding: with unequal subsegments the paper's spacer-disk condition (axial force of a sliding
+    secondary continuous, Eq. 2) makes sum Q_delta differ from dPi/ddelta by ~0.2 %; adding the
+    Eshelby-like configurational force (M_-^2 - M_+^2)/(2 EI) at the hole closes the gap to 1e-6
+    (docs).  The library follows the paper; this test pins the size of the discrepancy."""
+    dpi, q = _segment_energy_slope(SegmentGeometry((12e-3, 15e-3)), PlanarWrench())
+    assert 1e-3 < abs(dpi / q - 1) < 5e-3
