@@ -7,7 +7,8 @@ alpha = 30 deg, delta = 15 deg, f_e = (0, -0.5) N):
   * deflection from a cold start (circular-model angles, homotopy in the lengths),
   * restoration: orientation, position (paper's variant, shooting on alpha), position-exact,
   * the cost of one evaluation of the 16 rows with and without their Jacobian.
-Budget (issue 3): deflection or restoration of one subsegment <= 5 ms.
+  * segments of n = 2 and 10 subsegments (f_e = (0, -0.2) N in the base frame).
+Budget (issue 3): deflection or restoration of one subsegment <= 5 ms; n = 10: <= 20 ms.
 
 Run:  python bench/bench_loads.py [--repeat N]
 """
@@ -25,6 +26,7 @@ import cbr
 from cbr import loads
 
 BUDGET_MS = 5.0
+BUDGET_N10_MS = 20.0
 
 
 def median_ms(fun, repeat: int) -> float:
@@ -59,9 +61,21 @@ def main() -> None:
     for t in loads.TARGETS:
         rows.append((f"restore {t}", lambda t=t: loads.restore(s0.alpha_rad, s0.delta_rad, w, g, res, t, unloaded=s0),
                      BUDGET_MS))
+    from cbr import loads_segment as LS
+    from cbr.segment import SegmentGeometry, solve_segment
+
+    for n in (2, 10):
+        G = SegmentGeometry.uniform(n, 30e-3 / n)
+        S = solve_segment(math.radians(30 / n), math.radians(15), G, res)
+        wn = loads.PlanarWrench((0.0, -0.2))
+        budget = BUDGET_N10_MS if n == 10 else None
+        rows.append((f"n = {n}: deflect", lambda G=G, S=S, wn=wn: LS.deflect_segment(
+            S.backbone_lengths_m[:3], wn, G, S, "base"), budget))
+        rows.append((f"n = {n}: restore orientation", lambda S=S, wn=wn: LS.restore_segment(
+            S, wn, "orientation", res, "base"), budget))
     print(f"{'case':<30}{'median ms':>12}{'budget':>10}{'ratio':>8}")
     for name, fun, budget in rows:
-        rep = max(3, args.repeat // 5) if "cold" in name else args.repeat
+        rep = max(3, args.repeat // 5) if ("cold" in name or "n = " in name) else args.repeat
         ms = median_ms(fun, rep)
         b = f"{budget:.0f}" if budget else "-"
         ratio = f"{ms / budget:.2f}" if budget else "-"

@@ -380,6 +380,7 @@ class _Problem:
 
     def residual(self, u, jacobian=True):
         rows, J = _evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
+        self.last = (np.array(u, float), self.turn_base, rows)
         self.base_curvature = _base_curvature(u, rows, J, self.geom) if J is not None else None
         c = (rows[self.ri] - self.targets) / self.rs
         if not np.all(np.isfinite(c)):
@@ -589,7 +590,11 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
 
 
 def _build(prob: _Problem, u, it, resid, lam=None) -> LoadedSubsegment:
-    rows, _ = _evaluate(u, prob.geom, prob.turn_base, prob.wrench, jacobian=False)
+    last = getattr(prob, "last", None)
+    if last is not None and last[1] == prob.turn_base and np.array_equal(last[0], u):
+        rows = last[2]  # the solver's last evaluation was at the solution
+    else:
+        rows, _ = _evaluate(u, prob.geom, prob.turn_base, prob.wrench, jacobian=False)
     alpha, delta = float(u[12]), float(u[13])
     chords = _chords(u, rows, prob.geom)
     lengths = np.concatenate([rows[11:14], [rows[10] + prob.geom.length_m]])
