@@ -266,23 +266,45 @@ def _scales(geom: SubsegmentGeometry):
     return row, col
 
 
-def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jacobian: bool = True):
-    """All 16 rows (SI, unscaled, targets not subtracted) and their (16, 14) Jacobian.
-
-    Returns (rows, J) or (rows, None); rows are NaN where a backbone is not real.
-    """
-    u = np.asarray(u, float)
-    gx, gy, m = u[0:4].copy(), u[4:8], u[8:12]
-    alpha, delta = float(u[12]), float(u[13])
+def _polar(gx, gy):
+    """(g_x with vanishing forces nudged along x, f, phi) of Cartesian tip forces (any shape)."""
     f = np.hypot(gx, gy)
     tiny = f < _F_FLOOR
     if np.any(tiny):  # direction of a vanishing force: along x (the partials divide by f)
         gx = np.where(tiny, _F_FLOOR, gx)
         f = np.hypot(gx, gy)
-    phi = np.arctan2(gy, gx)
+    return gx, f, np.arctan2(gy, gx)
+
+
+def _integrals_batch(U_blocks, EI, turn_base, jacobian: bool):
+    """backbone_integrals of several subsegments in one call: U_blocks (n, 14), turn_base (n, 4).
+
+    Returns a list of n tuples as :func:`backbone_integrals` returns them, for ``_evaluate(integrals=...)``.
+    """
+    U_blocks = np.asarray(U_blocks, float)
+    gx, f, phi = _polar(U_blocks[:, 0:4], U_blocks[:, 4:8])
+    res = backbone_integrals(f, phi, U_blocks[:, 8:12], U_blocks[:, 12:13], EI[None, :],
+                             turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+    return [tuple(v[t] for v in res) for t in range(U_blocks.shape[0])]
+
+
+def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jacobian: bool = True,
+              integrals=None):
+    """All 16 rows (SI, unscaled, targets not subtracted) and their (16, 14) Jacobian.
+
+    Returns (rows, J) or (rows, None); rows are NaN where a backbone is not real.
+    ``integrals``: the backbone integrals at u if already computed (:func:`_integrals_batch`).
+    """
+    u = np.asarray(u, float)
+    gy, m = u[4:8], u[8:12]
+    alpha, delta = float(u[12]), float(u[13])
+    gx, f, phi = _polar(u[0:4], gy)
     EI = geom.EI
     r = geom.pitch_radius_m
-    res = backbone_integrals(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+    if integrals is None:
+        res = backbone_integrals(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+    else:
+        res = integrals
     I1, Ic, Is = res[:3]
     cph, sph = gx / f, gy / f
     intc, ints = cph * Ic + sph * Is, sph * Ic - cph * Is

@@ -177,9 +177,13 @@ class _SegmentProblem:
         delta = float(U[-1])
         zero = _L.PlanarWrench()
         loc_rows, loc_J = [], []
+        blocks = np.empty((n, 14))
+        blocks[:, :13] = np.reshape(U[:13 * n], (n, 13))
+        blocks[:, 13] = delta
+        # one call of the backbone integrals for all 4 n backbones
+        ints = _L._integrals_batch(blocks, self.sub_geom[0].EI, self.turn_base, jacobian)
         for t in range(n):
-            u = np.concatenate([U[13 * t:13 * t + 13], [delta]])
-            r, J = _L._evaluate(u, self.sub_geom[t], self.turn_base[t], zero, jacobian)
+            r, J = _L._evaluate(blocks[t], self.sub_geom[t], self.turn_base[t], zero, jacobian, integrals=ints[t])
             loc_rows.append(r)
             loc_J.append(J)
         alphas = np.array([U[13 * t + 12] for t in range(n)])
