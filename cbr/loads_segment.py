@@ -207,6 +207,7 @@ class _SegmentProblem:
 
         # chord of each primary in base coordinates
         Cb = [_rz(-A[t]) @ loc_rows[t][14:16] for t in range(n)]
+        lever_d = np.zeros(N)  # partials of the lever-arm moment of cut t, accumulated over s < t
         for t in range(n):
             r = loc_rows[t]
             fet = _rz(A[t]) @ fb
@@ -225,19 +226,17 @@ class _SegmentProblem:
                         d = d + _drz(A[t]) @ fb
                     blk[0, col(k, 12)] += d[0]
                     blk[1, col(k, 12)] += d[1]
-                # lever arm
-                for s in range(t):
-                    Js = loc_J[s]
-                    R = _rz(-A[s])
-                    dC = R @ Js[14:16]  # (2, 14) partials of Cb[s] in block s and delta
-                    d_row = fb[1] * dC[0] - fb[0] * dC[1]
-                    blk[2, 13 * s:13 * s + 13] += d_row[:13]
-                    blk[2, N - 1] += d_row[13]
-                    for k in range(s + 1, n):  # A_s depends on alpha_k, k > s
-                        dCa = -_drz(-A[s]) @ loc_rows[s][14:16]
-                        blk[2, col(k, 12)] += _cross(dCa, fb)
-                    for k in range(n):
-                        blk[2, col(k, 12)] += _cross(Cb[s], dfb[:, k])
+                # lever arm: sum over s < t of d cross(Cb[s], fb)
+                blk[2] += lever_d
+                dC = _rz(-A[t]) @ loc_J[t][14:16]  # (2, 14) partials of Cb[t] in block t and delta
+                d_row = fb[1] * dC[0] - fb[0] * dC[1]
+                lever_d[13 * t:13 * t + 13] += d_row[:13]
+                lever_d[N - 1] += d_row[13]
+                ca_t = _cross(-_drz(-A[t]) @ loc_rows[t][14:16], fb)
+                for k in range(t + 1, n):  # A_t depends on alpha_k, k > t
+                    lever_d[col(k, 12)] += ca_t
+                for k in range(n):
+                    lever_d[col(k, 12)] += _cross(Cb[t], dfb[:, k])
                 Jr.append(blk)
         for t in range(1, n):  # sliding at the disk between t and t-1 (0-based t is the proximal one)
             a = float(U[13 * t + 12])
@@ -302,6 +301,7 @@ class _SegmentProblem:
             U = U.copy()
             U[-1] = self.delta_fixed
         rows, J, loc_rows, loc_J = self.evaluate(U, jacobian)
+        self.last = (U.copy(), self.turn_base, loc_rows)
         if jacobian and all(np.all(np.isfinite(r)) for r in loc_rows):
             bc = []
             for t in range(self.n):
@@ -366,6 +366,9 @@ def _result(prob: _SegmentProblem, U, it, resid) -> LoadedSegment:
     for t in range(prob.n):
         sp = _L._Problem(prob.sub_geom[t], prob.turn_base[t], _L.PlanarWrench(), (0,), tuple(range(14)), np.zeros(1))
         u = np.concatenate([U[13 * t:13 * t + 13], [U[-1]]])
+        last = getattr(prob, "last", None)
+        if last is not None and last[1] == prob.turn_base and np.array_equal(last[0], U):
+            sp.last = (u, prob.turn_base[t], last[2][t])
         s = _L._build(sp, u, it, resid)
         subs.append(s)
     return LoadedSegment(prob.geom, tuple(subs), prob.wrench, prob.frame, it, resid)
