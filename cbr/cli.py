@@ -224,20 +224,36 @@ def _user_message(exc) -> str:
     return str(exc)
 
 
-def _cmd_solve(args) -> int:
+def attempt(prog: str, work):
+    """Run ``work()``; bad input or a library error becomes one line on stderr.
+
+    Returns ``(True, result)`` or ``(False, EXIT_USAGE)``: every command's
+    single place for turning errors into the CLI's contract (no traceback, exit 2).
+    """
     from .errors import CbrError
-    from .segment import solve_segment
 
     try:
+        return True, work()
+    except argparse.ArgumentTypeError as exc:
+        message = str(exc)
+    except CbrError as exc:
+        message = _user_message(exc)
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return False, EXIT_USAGE
+
+
+def _cmd_solve(args) -> int:
+    from .segment import solve_segment
+
+    def work():
         _check_cli_angles(args)
         geom, res = _build(args)
-        sol = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
-    except argparse.ArgumentTypeError as exc:
-        print(f"cbr solve: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except CbrError as exc:
-        print(f"cbr solve: error: {_user_message(exc)}", file=sys.stderr)
-        return EXIT_USAGE
+        return solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res), res
+
+    ok, out = attempt("cbr solve", work)
+    if not ok:
+        return out
+    sol, res = out
     rep = _report(sol, res)
     if args.plot:
         try:
@@ -266,11 +282,9 @@ def _angle_pairs(values, name: str) -> list[tuple[float, float]]:
 
 def _cmd_kinematics(args) -> int:
     from .circular import THETA_0, bending_vector_from_psi, psi_from_bending_vector
-    from .errors import CbrError
     from .robot import load_robot
 
-    prog = "cbr kinematics"
-    try:
+    def work():
         desc = load_robot(args.robot)
         K = len(desc.segments)
         if args.bending_deg:
@@ -286,14 +300,12 @@ def _cmd_kinematics(args) -> int:
                 f"{desc.name} has {K} segment{'s' if K != 1 else ''}; give {K} --config THETA_L,DELTA "
                 f"(or --bending-deg TX,TY) values, got {len(b)}")
         robot = desc.build(args.model, plant=args.plant)
-        kin = robot.kinematics(b, jacobian=False)
-        violations = robot.limit_violations(b)
-    except argparse.ArgumentTypeError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except CbrError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return desc, b, robot.kinematics(b, jacobian=False), robot.limit_violations(b)
+
+    ok, out = attempt("cbr kinematics", work)
+    if not ok:
+        return out
+    desc, b, kin, violations = out
     T = kin.tip_pose
     segs = []
     for k, (u, v) in enumerate(b):
@@ -330,14 +342,11 @@ def _cmd_kinematics(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    from .errors import CbrError
     from .robot import load_robot
 
-    try:
-        desc = load_robot(args.file)
-    except CbrError as exc:
-        print(f"cbr check: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    ok, desc = attempt("cbr check", lambda: load_robot(args.file))
+    if not ok:
+        return desc
     print(desc.summary())
     print(f"{args.file}: OK")
     return 0

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .elliptic import backbone_integrals, int_cs
+from .elliptic import backbone_integrals
 from .errors import CbrError, ConvergenceError, ParameterError
 from .params import BETA, Resolution, SubsegmentGeometry, check_finite, mode2
 from .subsegment import SubsegmentSolution, full_constraints, solve_subsegment
@@ -573,7 +573,6 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 step = p + Z @ h
         except np.linalg.LinAlgError:
             raise ConvergenceError("singular Jacobian of the loaded problem", resid, it, float(u[12])) from None
-        smax = float(np.abs(step).max())
         if opt < OPTIMALITY_TOL and (
             resid < LOADED_TOL
             or (resid < ROUNDING_TOL and it > 3 and resid >= 0.5 * resid_prev)  # stalled at rounding level

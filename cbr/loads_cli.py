@@ -186,17 +186,12 @@ def _plot(columns, geom, path: str) -> None:
 
 
 def _run(args, prog: str, work) -> int:
-    from .cli import EXIT_USAGE, _user_message
-    from .errors import CbrError
+    from .cli import EXIT_USAGE, attempt
 
-    try:
-        columns, wrench, geom, main = work(args)
-    except argparse.ArgumentTypeError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except CbrError as exc:
-        print(f"{prog}: error: {_user_message(exc)}", file=sys.stderr)
-        return EXIT_USAGE
+    ok, out = attempt(prog, lambda: work(args))
+    if not ok:
+        return out
+    columns, wrench, geom, main = out
     if args.plot:
         try:
             _plot(columns, geom, args.plot)

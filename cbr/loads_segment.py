@@ -39,7 +39,7 @@ import numpy as np
 from . import loads as _L
 from .errors import ConvergenceError, ParameterError
 from .params import Resolution, mode2
-from .segment import SegmentGeometry, SegmentSolution, rotation_bds_from_sps, solve_segment
+from .segment import SegmentGeometry, SegmentSolution, rotation_bds_from_sps
 
 __all__ = ["LoadedSegment", "deflect_segment", "deflect_segment_delta_held", "restore_segment", "potential_energy_j",
            "SEGMENT_TARGETS", "WRENCH_FRAMES"]
