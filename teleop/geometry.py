@@ -56,10 +56,11 @@ def quat_from_matrix(R: Sequence[Sequence[float]]) -> tuple[float, float, float,
     else:
         s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    n = math.sqrt(sum(v * v for v in q))
-    if q[0] < 0.0:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
         n = -n
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+    return (w / n, x / n, y / n, z / n)
 
 
 def quat_multiply(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:

@@ -256,17 +256,27 @@ def decode_master(payload: bytes) -> MasterSample:
 
 # ------------------------------------------------------------------ command
 
+_CMD_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def _cmd_struct(n: int) -> struct.Struct:
+    """Header + COMMAND body + n values as one precompiled struct (one pack call per command)."""
+    st = _CMD_STRUCTS.get(n)
+    if st is None:
+        st = _CMD_STRUCTS[n] = struct.Struct(HEADER.format + _CMD_BODY.format[1:] + f"{n}d")
+    return st
+
+
 def encode_command(seq: int, t_send_ns: int, master_seq: int, master_t_send_ns: int, state: int, limit_flags: int,
                    target_position_m, target_quaternion, values: Sequence[float]) -> bytes:
-    vals = tuple(float(v) for v in values)
+    vals = [float(v) for v in values]
     if len(vals) > MAX_COUNT:
         raise DecodeError("size", f"{len(vals)} values, at most {MAX_COUNT}")
     _finite(vals, "command values")  # NaN never leaves an encoder of commands
-    p = tuple(float(v) for v in target_position_m)
+    x, y, z = target_position_m
     qt = _normalise(target_quaternion)
-    return (_header(MessageKind.COMMAND, len(vals), seq, t_send_ns)
-            + _CMD_BODY.pack(master_seq, master_t_send_ns, state, limit_flags, *p, *qt)
-            + struct.pack(f"<{len(vals)}d", *vals))
+    return _cmd_struct(len(vals)).pack(SCHEMA_VERSION, MessageKind.COMMAND, len(vals), seq, t_send_ns, master_seq,
+                                       master_t_send_ns, state, limit_flags, float(x), float(y), float(z), *qt, *vals)
 
 
 def decode_command(payload: bytes) -> JointCommand:

@@ -109,6 +109,9 @@ class Flags(IntEnum):
     PLANT_LOST = 64
 
 
+_FLAG_NAMES = tuple((int(f), f.name.lower()) for f in Flags)
+
+
 @dataclass
 class SlaveOptions:
     robot_file: str = "robots/xu_simaan_7p5mm.toml"
@@ -154,17 +157,61 @@ class Follower:
 
     def step(self, b, target_p, target_R, dt: float):
         """Desired bending vectors (flat list, 2K) one DLS step toward the target pose; ``dt`` unused (rate
-        limits are applied by the controller)."""
+        limits are applied by the controller).
+
+        Plain floats (a 2K x 2K normal equation, K <= a few segments): numpy's per-call overhead and
+        its cold code paths (the loop sleeps between ticks) cost more than the arithmetic."""
         p, R, J = self.robot.tip_pose_and_jacobian_fast(_pairs(b))
         w = self.w
         r = rotvec_from_matrix(matmul3(target_R, transpose3(R)))
-        e = np.array([target_p[0] - p[0], target_p[1] - p[1], target_p[2] - p[2], w * r[0], w * r[1], w * r[2]])
-        Jm = np.array(J)
-        Jm[3:] *= w
-        A = Jm.T @ Jm
-        A[np.diag_indices_from(A)] += self._reg
-        db = np.linalg.solve(A, Jm.T @ e)
-        return [bi + dbi for bi, dbi in zip(b, db.tolist())]
+        e = (target_p[0] - p[0], target_p[1] - p[1], target_p[2] - p[2], w * r[0], w * r[1], w * r[2])
+        w2 = w * w
+        J0, J1, J2, J3, J4, J5 = J
+        n = self.n
+        A = [[0.0] * n for _ in range(n)]
+        g = [0.0] * n
+        for i in range(n):
+            a0, a1, a2, a3, a4, a5 = J0[i], J1[i], J2[i], J3[i], J4[i], J5[i]
+            Ai = A[i]
+            for j in range(i, n):
+                Ai[j] = a0 * J0[j] + a1 * J1[j] + a2 * J2[j] + w2 * (a3 * J3[j] + a4 * J4[j] + a5 * J5[j])
+            Ai[i] += self._reg
+            g[i] = a0 * e[0] + a1 * e[1] + a2 * e[2] + w * (a3 * e[3] + a4 * e[4] + a5 * e[5])
+        db = _solve_spd_upper(A, g)
+        return [bi + dbi for bi, dbi in zip(b, db)]
+
+
+def _solve_spd_upper(A, g):
+    """Solve ``A x = g`` for a small symmetric positive definite A given by its upper triangle
+    (Cholesky, plain floats; ``A`` is overwritten).  A non-positive pivot gives NaN (caught downstream:
+    a non-finite step is never commanded)."""
+    n = len(g)
+    for i in range(n):  # A = U^T U, U upper, in place
+        Ai = A[i]
+        d = Ai[i]
+        for k in range(i):
+            d -= A[k][i] * A[k][i]
+        d = math.sqrt(d) if d > 0.0 else math.nan
+        Ai[i] = d
+        for j in range(i + 1, n):
+            v = Ai[j]
+            for k in range(i):
+                v -= A[k][i] * A[k][j]
+            Ai[j] = v / d
+    y = [0.0] * n
+    for i in range(n):  # U^T y = g
+        v = g[i]
+        for k in range(i):
+            v -= A[k][i] * y[k]
+        y[i] = v / A[i][i]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):  # U x = y
+        v = y[i]
+        Ai = A[i]
+        for k in range(i + 1, n):
+            v -= Ai[k] * x[k]
+        x[i] = v / Ai[i]
+    return x
 
 
 def _pairs(b):
@@ -203,6 +250,8 @@ class SlaveController:
         self.q_lo = np.concatenate([[-lim.pull_stroke_m] * 3 for lim in robot.limits])
         self.q_hi = np.concatenate([[lim.push_stroke_m] * 3 for lim in robot.limits])
         self.max_bend = [lim.max_bending_rad for lim in robot.limits]
+        self._C_rows = self.C.tolist()
+        self._q_lo, self._q_hi = self.q_lo.tolist(), self.q_hi.tolist()
         self.dt = 1.0 / opts.rate_hz
         self.b = [0.0] * (2 * self.K)
         self.v = [0.0] * (2 * self.K)
@@ -284,9 +333,8 @@ class SlaveController:
         if self.state == State.FOLLOWING:
             self.target_p, self.target_R = self._target(sample)
             b_des = self.follower.step(self.b, self.target_p, self.target_R, self.dt)
-            b_new, v_new, f = self._limit(b_des)
+            b_new, v_new, f, q_new = self._limit(b_des)
             flags |= f
-            q_new = (self.C @ np.asarray(b_new)).tolist()
             if all(math.isfinite(x) for x in q_new) and all(math.isfinite(x) for x in b_new):
                 self.b, self.v, self.q = b_new, v_new, q_new
                 moved = True
@@ -294,13 +342,15 @@ class SlaveController:
                 flags |= Flags.NON_FINITE
                 self.counters.non_finite_commands += 1
                 self.v = [0.0] * (2 * self.K)
-        for fl in Flags:
-            if flags & fl:
-                self.counters.limit_hits[fl.name.lower()] += 1
+        if flags:
+            hits = self.counters.limit_hits
+            for bit, name in _FLAG_NAMES:
+                if flags & bit:
+                    hits[name] += 1
         return TickOutput(self.q, self.b, self.state, flags, self.target_p, quat_from_matrix(self.target_R), moved)
 
     def _limit(self, b_des):
-        """Velocity, acceleration, bending and stroke limits; returns (b, v, flags)."""
+        """Velocity, acceleration, bending and stroke limits; returns (b, v, flags, q = C b)."""
         o, dt = self.opts, self.dt
         flags = 0
         b_new, v_new = [], []
@@ -325,19 +375,31 @@ class SlaveController:
                 u, w = u * self.max_bend[k] / th, w * self.max_bend[k] / th
                 flags |= Flags.BENDING
             b_new += [u, w]
-        q_new = self.C @ np.asarray(b_new)
-        if np.any(q_new < self.q_lo) or np.any(q_new > self.q_hi):
+        q_new = self._q_of(b_new)
+        if any(q < lo or q > hi for q, lo, hi in zip(q_new, self._q_lo, self._q_hi)):
             flags |= Flags.STROKE
-            q_old = np.asarray(self.q)
-            dq = q_new - q_old
             s = 1.0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s_hi = np.where(dq > 0, (self.q_hi - q_old) / dq, np.inf)
-                s_lo = np.where(dq < 0, (self.q_lo - q_old) / dq, np.inf)
-            s = float(max(0.0, min(1.0, s_hi.min(), s_lo.min())))
+            for qn, q0, lo, hi in zip(q_new, self.q, self._q_lo, self._q_hi):
+                dq = qn - q0
+                if dq > 0.0:
+                    s = min(s, (hi - q0) / dq)
+                elif dq < 0.0:
+                    s = min(s, (lo - q0) / dq)
+            s = max(0.0, s)
             b_new = [b0 + s * (b1 - b0) for b0, b1 in zip(self.b, b_new)]
+            q_new = self._q_of(b_new)
         v_new = [(b1 - b0) / dt for b0, b1 in zip(self.b, b_new)]
-        return b_new, v_new, flags
+        return b_new, v_new, flags, q_new
+
+    def _q_of(self, b):
+        """``q = C b`` in plain floats."""
+        out = []
+        for row in self._C_rows:
+            v = 0.0
+            for c, x in zip(row, b):
+                v += c * x
+            out.append(v)
+        return out
 
     def status_body(self) -> dict:
         c = self.counters
