@@ -60,8 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     from .clock import StopFlag, realtime_setup
     from .transport import config_from_args
     stop = StopFlag()
-    if a.command in ("master", "slave", "plant"):
-        realtime_setup()
+    rt = realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:
         if a.command == "master":
             from .master import options_from_args, run_master

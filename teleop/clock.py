@@ -13,13 +13,15 @@ cost nothing per tick and little to query.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 import time
 
 import numpy as np
 
-__all__ = ["SPIN_MARGIN_NS", "RateLoop", "Histogram", "StopFlag", "realtime_setup"]
+__all__ = ["SPIN_MARGIN_NS", "RateLoop", "Histogram", "StopFlag", "realtime_setup", "loop_thread_setup", "loop_cpu",
+           "REALTIME_ENV"]
 
 #: Sleep until this long before the deadline, then spin (ns).  With the timer slack of
 #: ``realtime_setup`` a sleep wakes within ~10 us on an idle core, so 60 us suffices; a 200 us margin
@@ -36,22 +38,115 @@ TIMER_SLACK_NS = 1000
 _PR_SET_TIMERSLACK = 29
 
 
-def realtime_setup() -> dict:
-    """Best effort, unprivileged: small timer slack (Linux prctl) and a short GIL switch interval.
+#: Real-time (SCHED_FIFO) priorities: a node's process (every thread it starts, zenoh's included,
+#: inherits it) and the slave's 1 kHz loop thread above everything else.  The plant, the logger and the
+#: session's monitor stay SCHED_OTHER: nothing waits for them within a tick.
+RT_PRIORITY = {"slave": 50, "master": 40}
+RT_LOOP_PRIORITY = 60
+#: Environment variable: ``0`` turns off real-time scheduling and CPU pinning (timer slack, switch
+#: interval and gc freezing stay).
+REALTIME_ENV = "TELEOP_REALTIME"
 
-    Returns what was applied.  Nothing here needs root; real-time scheduling is not attempted.
+
+def _realtime_enabled() -> bool:
+    return os.environ.get(REALTIME_ENV, "1").strip().lower() not in ("0", "no", "off", "false")
+
+
+#: Environment variable carrying the CPUs of the whole session to its nodes (the session pins itself
+#: before it starts them, and children inherit that mask).
+CPUSET_ENV = "TELEOP_CPUSET"
+
+
+def _cpu_set() -> list[int]:
+    env = os.environ.get(CPUSET_ENV)
+    if env:
+        try:
+            return sorted({int(c) for c in env.split(",")})
+        except ValueError:
+            pass
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return []
+
+
+def loop_cpu() -> int | None:
+    """The CPU reserved for the slave's loop thread (the highest allowed one), or None with < 2 CPUs."""
+    cpus = _cpu_set()
+    return cpus[-1] if len(cpus) >= 2 else None
+
+
+def realtime_setup(role: str | None = None) -> dict:
+    """Best effort: small timer slack (Linux prctl), a short GIL switch interval and, per ``role``
+    (``slave``, ``master``, ``plant``, ``logger``, ``session``), CPU placement and SCHED_FIFO.
+
+    Call it before the node opens its zenoh session (the threads zenoh starts inherit the policy and
+    the CPU set).  Placement with >= 2 CPUs: the slave's loop thread gets the last CPU
+    (:func:`loop_thread_setup`), every other node's threads the remaining ones, so that the 1 kHz loop
+    is not preempted by the others' work.  SCHED_FIFO needs CAP_SYS_NICE (or an RLIMIT_RTPRIO): when it
+    is refused the node runs SCHED_OTHER and says so in what this returns (``"scheduler"``).
+    Nothing is attempted with ``TELEOP_REALTIME=0``.
     """
     import sys
-    applied = {"switch_interval_s": SWITCH_INTERVAL_S, "timer_slack_ns": None}
+    applied = {"switch_interval_s": SWITCH_INTERVAL_S, "timer_slack_ns": None, "scheduler": "other",
+               "cpus": None}
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    if sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
+        return applied
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_TIMERSLACK, TIMER_SLACK_NS, 0, 0, 0) == 0:
+            applied["timer_slack_ns"] = TIMER_SLACK_NS
+    except (OSError, AttributeError):
+        pass
+    if role is None or not _realtime_enabled():
+        return applied
+    cpus = _cpu_set()
+    cpu = loop_cpu()
+    if cpu is not None:
+        os.environ[CPUSET_ENV] = ",".join(map(str, cpus))
+        # the slave's own threads (zenoh's, its callbacks) too: the loop's CPU runs nothing else, since
+        # with a non-preemptible kernel (PREEMPT_NONE) another thread's syscall there delays its wake-up
+        mask = set(cpus) - {cpu}
         try:
-            import ctypes
-            libc = ctypes.CDLL(None, use_errno=True)
-            if libc.prctl(_PR_SET_TIMERSLACK, TIMER_SLACK_NS, 0, 0, 0) == 0:
-                applied["timer_slack_ns"] = TIMER_SLACK_NS
-        except (OSError, AttributeError):
+            os.sched_setaffinity(0, mask)
+            applied["cpus"] = sorted(mask)
+        except OSError:
             pass
+    prio = RT_PRIORITY.get(role)
+    if prio is not None:
+        applied["scheduler"] = _set_fifo(prio)
+    return applied
+
+
+def _set_fifo(priority: int) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread; the policy's name as applied."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"fifo:{priority}"
+    except (AttributeError, OSError):  # PermissionError without CAP_SYS_NICE: run SCHED_OTHER
+        return "other"
+
+
+def loop_thread_setup(realtime: bool = True) -> dict:
+    """For the thread that runs a 1 kHz loop, once its node is set up: freeze the objects made so far
+    out of the garbage collector's way (collections then scan only the loop's own garbage: tens of us
+    instead of ms) and, when ``realtime``, move the thread to :func:`loop_cpu` at ``RT_LOOP_PRIORITY``."""
+    import gc
+    gc.collect()
+    gc.freeze()
+    applied = {"gc_frozen": gc.get_freeze_count(), "loop_cpu": None, "loop_scheduler": "other"}
+    if not (realtime and _realtime_enabled()):
+        return applied
+    cpu = loop_cpu()
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            applied["loop_cpu"] = cpu
+        except OSError:
+            pass
+    applied["loop_scheduler"] = _set_fifo(RT_LOOP_PRIORITY)
     return applied
 
 
@@ -103,6 +198,8 @@ class RateLoop:
         self.compute = Histogram()
         self.first_tick_ns = 0
         self.late_ns = 0
+        #: Optional ``() -> dict`` merged into :meth:`stats` (a node's own timing figures).
+        self.extra_stats = None
 
     def wait(self) -> int:
         """Block until the next deadline; return the tick's start time (ns)."""
@@ -144,10 +241,13 @@ class RateLoop:
         return (self.ticks - 1) / ((self.last_tick_ns - self.first_tick_ns) * 1e-9)
 
     def stats(self) -> dict:
-        return {"ticks": self.ticks, "rate_hz": self.rate_hz(), "rebases": self.rebases,
-                "period_error_us": self.period_error.summary(),
-                "periods_over_2ms_fraction": self.period_error.fraction_above_us(1000.0),
-                "compute_us": self.compute.summary()}
+        d = {"ticks": self.ticks, "rate_hz": self.rate_hz(), "rebases": self.rebases,
+             "period_error_us": self.period_error.summary(),
+             "periods_over_2ms_fraction": self.period_error.fraction_above_us(1000.0),
+             "compute_us": self.compute.summary()}
+        if self.extra_stats is not None:
+            d.update(self.extra_stats())
+        return d
 
 
 class StopFlag:

@@ -37,7 +37,7 @@ from typing import Callable, Protocol
 import cbr
 
 from . import messages as msg
-from .clock import RateLoop, StopFlag
+from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import ConfigError
 from .geometry import matrix_from_rotvec, matmul3, quat_from_matrix, quat_multiply
 from .slave import MOTION_SCALE
@@ -237,6 +237,7 @@ def run_master(config, prefix: str | None, o: MasterOptions, stop: StopFlag,
     node = Node(open_session(config), prefix, "master")
     node.declare(TOPIC_MASTER)
     node.wait_matched(TOPIC_MASTER, MATCH_TIMEOUT_S, stop)
+    loop_thread_setup(realtime=False)
     loop = RateLoop(int(round(1e9 / o.rate_hz)), spin_margin_ns=0)  # its timing is stamped, not critical
     t0 = time.monotonic_ns()
     seq = 0

@@ -59,10 +59,10 @@ from cbr.circular import STANDARD_ANGULAR_POSITIONS_RAD
 from cbr.errors import ConvergenceError
 
 from . import messages as msg
-from .clock import RateLoop, StopFlag
+from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import DecodeError
 from .geometry import quat_from_matrix, matrix_from_rotvec, matmul3
-from .transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
+from .transport import INBOX_CAPACITY, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
 
 __all__ = ["ExactInverse", "TruePlant", "PlantOptions", "run_plant", "add_plant_args", "options_from_args",
            "ACTUATOR_RATE_M_S", "TRACKER_RATE_HZ"]
@@ -282,20 +282,23 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
     node.declare(TOPIC_STATE)
     node.declare(TOPIC_TRACKER)
     invalid = msg.InvalidCounter()
-    latest = {"cmd": None}
+    cmd = None
 
-    def on_cmd(payload: bytes, t_rx: int) -> None:
+    def take(payload: bytes):
         try:
             c = msg.decode_command(payload)
         except DecodeError as e:
             invalid.add(e)
-            return
-        if len(c.values) == 3 * plant.K:
-            latest["cmd"] = c
-        else:
+            return None
+        if len(c.values) != 3 * plant.K:
             invalid.add(DecodeError("size", f"{len(c.values)} actuators, expected {3 * plant.K}"))
+            return None
+        return c
 
-    node.subscribe(TOPIC_Q_CMD, on_cmd)
+    # the commands wait in a ring drained at each tick (every one decoded and checked; the newest valid
+    # one applies): no thread wake-up per command
+    inbox = node.inbox(TOPIC_Q_CMD, INBOX_CAPACITY)
+    loop_thread_setup(realtime=False)
     loop = RateLoop(int(round(1e9 / o.rate_hz)), spin_margin_ns=0)  # its timing is stamped, not critical
     dt = 1.0 / o.rate_hz
     tracker_period_ns = int(round(1e9 / o.tracker_rate_hz))
@@ -307,7 +310,11 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
             now = loop.wait()
             if end_ns is not None and now >= end_ns:
                 break
-            c = latest["cmd"]
+            for payload in inbox.drain():
+                c = take(payload)
+                if c is not None:
+                    cmd = c
+            c = cmd
             q_cmd = c.values if c is not None else plant.q
             q, b, p, R = plant.step(q_cmd, dt)
             quat = quat_from_matrix(R)

@@ -7,7 +7,8 @@ starts the master, lets it run ``seconds``, sends SIGINT to every node and
 waits ``STOP_TIMEOUT_S`` for each (then kills it, and says so).
 
 It watches the traffic itself (:class:`Monitor`, subscribed to
-``cbr/<robot>/**``): master-to-command latency (the slave's send stamp of the
+``cbr/<robot>/**`` into a ring buffer that the session's main thread drains
+every ``MONITOR_POLL_S``, so the monitor costs no wake-up per message): master-to-command latency (the slave's send stamp of the
 first command that used a master sample minus the master's send stamp of the
 sample, both CLOCK_MONOTONIC of this machine), tip tracking error of the
 plant's true tip and of the tracker against the operator's scaled target
@@ -46,6 +47,10 @@ __all__ = ["RESULT_PREFIX", "STOP_TIMEOUT_S", "SessionOptions", "Monitor", "run_
 RESULT_PREFIX = "TELEOP_RESULT "
 STOP_TIMEOUT_S = 2.0
 READY_TIMEOUT_S = 30.0
+#: The monitor drains its ring this often (s), in the session's main thread: no per-message wake-ups.
+MONITOR_POLL_S = 0.02
+#: Samples the monitor's ring holds (all topics: ~2.7 k/s, so several seconds between polls).
+MONITOR_INBOX_CAPACITY = 32768
 
 
 @dataclass
@@ -86,7 +91,15 @@ class Monitor:
         self.final_status: msg.SlaveStatus | None = None
         self.states_seen: list[str] = []
         self.plant_seen = self.slave_seen = False
-        node.subscribe_keys("**", self._on)
+        self._inbox = node.inbox("**", MONITOR_INBOX_CAPACITY, with_keys=True)
+
+    def poll(self) -> int:
+        """Process every sample waiting in the monitor's ring (called every ``MONITOR_POLL_S``); returns how many."""
+        batch = self._inbox.drain()
+        on = self._on
+        for key, payload in batch:
+            on(key, payload, 0)
+        return len(batch)
 
     def _seq(self, topic: str, seq: int) -> None:
         r = self.seq_range.get(topic)
@@ -204,7 +217,8 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
         start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else []) + o.extra_slave_args)
         t_wait = time.monotonic()
         while not (mon.plant_seen and mon.slave_seen):
-            if stop.wait(0.05):
+            mon.poll()
+            if stop.wait(MONITOR_POLL_S):
                 break
             for n, p in procs.items():
                 if p.poll() is not None:
@@ -213,8 +227,13 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
                 raise TeleopError(f"slave/plant not up within {READY_TIMEOUT_S:g} s")
         start("master", ["--robot", o.robot_file, "--master", o.master] + o.extra_master_args)
         t_end = time.monotonic() + o.seconds
+        t_check = 0.0
         while time.monotonic() < t_end and not stop.is_set():
-            stop.wait(min(0.1, max(0.0, t_end - time.monotonic())))
+            stop.wait(min(MONITOR_POLL_S, max(0.0, t_end - time.monotonic())))
+            mon.poll()
+            if time.monotonic() - t_check < 0.1:
+                continue
+            t_check = time.monotonic()
             for n, p in procs.items():
                 if p.poll() is not None and n != "master":
                     raise TeleopError(f"{n} exited early with status {p.returncode}: {p.stderr.read().strip()[-500:]}")
@@ -234,7 +253,11 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
                 print(f"teleop session: {n} did not stop within {STOP_TIMEOUT_S:g} s after SIGINT; killed", file=log)
             stop_times[n] = time.monotonic() - t0
             outputs[n] = (out, err)
-        time.sleep(0.05)
+            mon.poll()
+        t_drain = time.monotonic() + 0.05
+        while time.monotonic() < t_drain:
+            mon.poll()
+            time.sleep(0.01)
         node.close()
     results = {n: _parse_result(outputs[n][0]) for n in outputs}
     for n, (_, err) in outputs.items():
@@ -265,6 +288,7 @@ def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict
         "period_error_us": {"p50": pe.get("p50"), "p99": pe.get("p99"), "max": pe.get("max")},
         "periods_over_2ms_fraction": loop.get("periods_over_2ms_fraction"),
         "compute_us": loop.get("compute_us"),
+        "latency_breakdown_us": loop.get("latency_breakdown_us"),
         "latency_us": {"p50": _pct_us(mon.latency_ns, 50), "p99": _pct_us(mon.latency_ns, 99),
                        "max": _pct_us(mon.latency_ns, 100), "n": len(mon.latency_ns)},
         "tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),

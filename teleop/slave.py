@@ -53,11 +53,11 @@ import cbr
 from cbr.multisegment import MultiSegmentRobot
 
 from . import messages as msg
-from .clock import RateLoop, StopFlag
+from .clock import loop_thread_setup, Histogram, RateLoop, StopFlag
 from .errors import DecodeError
 from .geometry import matmul3, matrix_from_quat, matvec3, quat_from_matrix, rotation_angle, rotvec_from_matrix, transpose3
-from .transport import (TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, Node, key_prefix,
-                        open_session)
+from .transport import (INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, Node,
+                        key_prefix, open_session)
 
 __all__ = [
     "State",
@@ -446,25 +446,33 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             master.sample, master.rx_ns = s, t_rx
             master.count += 1
 
-    def on_state(payload: bytes, t_rx: int) -> None:
-        try:
-            s = msg.decode_state(payload)
-        except DecodeError as e:
-            invalid["state"].add(e)
-            return
-        plant.sample, plant.rx_ns = s, t_rx
-        plant.count += 1
+    def take_states(t_rx: int) -> None:
+        """Decode every plant state waiting in the ring (after the tick's command is out): the plant
+        watchdog (100 ms) needs only the receive time to within a tick."""
+        for payload in states.drain():
+            try:
+                s = msg.decode_state(payload)
+            except DecodeError as e:
+                invalid["state"].add(e)
+                continue
+            plant.sample, plant.rx_ns = s, t_rx
+            plant.count += 1
 
     for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
         node.declare(t)
     node.declare(TOPIC_STATUS, drop=False)
     node.subscribe(TOPIC_MASTER, on_master)
-    node.subscribe(TOPIC_STATE, on_state)
+    states = node.inbox(TOPIC_STATE, INBOX_CAPACITY)
+    rt = loop_thread_setup(realtime=True)
     loop = RateLoop(int(round(1e9 / opts.rate_hz)))
     seq = {"q": 0, "base": 0, "status": 0}
     last_mseq = -1
     end_ns = None if opts.seconds is None else time.monotonic_ns() + int(opts.seconds * 1e9)
     period = loop.period_ns
+    # where a fresh master sample's latency goes: transport (its receive time - its send stamp), the wait
+    # for the tick (tick start - receive), the tick until the command's send stamp
+    lat = {"transport": Histogram(), "wait": Histogram(), "tick": Histogram()}
+    loop.extra_stats = lambda: {"latency_breakdown_us": {k: h.summary() for k, h in lat.items()}, "realtime": rt}
     try:
         while not stop.is_set():
             now = loop.wait()
@@ -483,11 +491,17 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
                     loop.shift_ns(int(max(-PHASE_MAX_SLEW_NS, min(PHASE_MAX_SLEW_NS, shift))))
             out = ctl.tick(now, s, rx, prx)
             mseq, mt = (s.seq, s.t_send_ns) if s is not None else (0, 0)
+            t_cmd = time.monotonic_ns()
+            if s is not None and s.seq != last_mseq and out.state == State.FOLLOWING:
+                lat["transport"].add_ns(max(0, rx - mt))
+                lat["wait"].add_ns(max(0, now - rx))
+                lat["tick"].add_ns(t_cmd - now)
             last_mseq = s.seq if s is not None else -1
-            node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], time.monotonic_ns(), mseq, mt, int(out.state),
+            node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], t_cmd, mseq, mt, int(out.state),
                                                          out.flags, out.target_p, out.target_quat, out.q_m))
             seq["q"] += 1
             loop.done()
+            take_states(now)
             if loop.ticks % BASE_PERIOD_TICKS == 0:
                 node.publish(TOPIC_BASE_CMD, msg.encode_command(seq["base"], time.monotonic_ns(), mseq, mt,
                                                                 int(out.state), 0, out.target_p, out.target_quat, ()))

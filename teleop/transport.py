@@ -49,6 +49,8 @@ __all__ = [
     "add_transport_args",
     "config_from_args",
     "Node",
+    "Inbox",
+    "INBOX_CAPACITY",
 ]
 
 LOOPBACK = "127.0.0.1"
@@ -108,6 +110,11 @@ def make_config(listen: Iterable[str] | None = None, connect: Iterable[str] | No
             cfg = zenoh.Config()
             cfg.insert_json5("mode", json.dumps("peer"))
             cfg.insert_json5("scouting/multicast/enabled", "false")
+            # low-latency unicast transport (no batching pipeline, no QoS priorities, which the nodes do
+            # not use): ~35 us less one-way on loopback; a peer or router without it negotiates the
+            # normal transport, so mixed deployments still connect
+            cfg.insert_json5("transport/unicast/lowlatency", "true")
+            cfg.insert_json5("transport/unicast/qos/enabled", "false")
             if listen is None:
                 listen = []
             if connect is None:
@@ -149,6 +156,38 @@ def config_from_args(args: argparse.Namespace, node: str) -> zenoh.Config:
         if connect is None:
             connect = [loopback_endpoint(p) for n, p in DEFAULT_PORTS.items() if n != node]
     return make_config(listen, connect, args.zenoh_config)
+
+
+#: Default ring size of an :class:`Inbox` (samples): seconds of any topic here at its drain rate.
+INBOX_CAPACITY = 8192
+
+
+class Inbox:
+    """A subscriber whose samples wait in zenoh's ring buffer until a node's own thread drains them.
+
+    A Python callback costs a thread wake-up and a GIL hand-over per sample (zenoh-python runs
+    callbacks on a thread of its own): at 1-3 kHz on two cores that is the largest CPU cost of a
+    node and it preempts the 1 kHz loops.  Draining a ring from the loop (or a low-rate poll) costs
+    about 1 us per sample, no wake-ups.  The ring never blocks zenoh: when full, the oldest samples
+    are dropped (``capacity`` must cover the traffic between two drains; drops show as sequence gaps).
+    Arrival order is kept across every key the subscription matches.
+    """
+
+    def __init__(self, subscriber: zenoh.Subscriber, with_keys: bool):
+        self._sub = subscriber
+        self._with_keys = with_keys
+
+    def drain(self, limit: int = 1 << 30) -> list:
+        """Every waiting sample (at most ``limit``), oldest first: payloads, or ``(key, payload)`` pairs."""
+        out = []
+        recv = self._sub.try_recv
+        keys = self._with_keys
+        while len(out) < limit:
+            smp = recv()
+            if smp is None:
+                break
+            out.append((str(smp.key_expr), smp.payload.to_bytes()) if keys else smp.payload.to_bytes())
+        return out
 
 
 class Node:
@@ -206,6 +245,12 @@ class Node:
             callback(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
 
         self._subscribers.append(self.session.declare_subscriber(self.key(topic), _cb))
+
+    def inbox(self, topic: str, capacity: int = INBOX_CAPACITY, with_keys: bool = False) -> Inbox:
+        """Subscribe ``topic`` (may be a wildcard) into a ring buffer drained by :meth:`Inbox.drain`."""
+        sub = self.session.declare_subscriber(self.key(topic), zenoh.handlers.RingChannel(int(capacity)))
+        self._subscribers.append(sub)
+        return Inbox(sub, with_keys)
 
     def close(self) -> None:
         if self._closed.is_set():
