@@ -198,11 +198,19 @@ class RateLoop:
         self.compute = Histogram()
         self.first_tick_ns = 0
         self.late_ns = 0
+        self.held_ns = 0
+        self.holds = 0
         #: Optional ``() -> dict`` merged into :meth:`stats` (a node's own timing figures).
         self.extra_stats = None
 
-    def wait(self) -> int:
-        """Block until the next deadline; return the tick's start time (ns)."""
+    def wait(self, hold=None) -> int:
+        """Block until the next deadline; return the tick's start time (ns).
+
+        ``hold(deadline_ns, now_ns) -> bool`` (optional) is polled once the deadline has passed: the
+        tick keeps spinning while it answers True (the caller bounds how long; the slave waits a few
+        tens of us for a master sample that is due).  ``late_ns`` is the wake-up's own lateness,
+        ``held_ns`` the time held; the period error counts both.
+        """
         d = self.deadline
         now = time.monotonic_ns()
         rest = d - now - self.spin_margin_ns
@@ -214,6 +222,16 @@ class RateLoop:
                 break
             time.sleep(0)  # releases the GIL: zenoh's callbacks run during the spin
         self.late_ns = now - d
+        self.held_ns = 0
+        if hold is not None and hold(d, now):
+            t_wake = now
+            while True:
+                time.sleep(0)
+                now = time.monotonic_ns()
+                if not hold(d, now):
+                    break
+            self.held_ns = now - t_wake
+            self.holds += 1
         if now - d > MAX_CATCH_UP * self.period_ns:
             self.rebases += 1
             self.deadline = now + self.period_ns
@@ -241,7 +259,7 @@ class RateLoop:
         return (self.ticks - 1) / ((self.last_tick_ns - self.first_tick_ns) * 1e-9)
 
     def stats(self) -> dict:
-        d = {"ticks": self.ticks, "rate_hz": self.rate_hz(), "rebases": self.rebases,
+        d = {"ticks": self.ticks, "rate_hz": self.rate_hz(), "rebases": self.rebases, "holds": self.holds,
              "period_error_us": self.period_error.summary(),
              "periods_over_2ms_fraction": self.period_error.fraction_above_us(1000.0),
              "compute_us": self.compute.summary()}

@@ -289,6 +289,7 @@ def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict
         "periods_over_2ms_fraction": loop.get("periods_over_2ms_fraction"),
         "compute_us": loop.get("compute_us"),
         "latency_breakdown_us": loop.get("latency_breakdown_us"),
+        "loop": {k: loop.get(k) for k in ("ticks", "rebases", "holds", "realtime")},
         "latency_us": {"p50": _pct_us(mon.latency_ns, 50), "p99": _pct_us(mon.latency_ns, 99),
                        "max": _pct_us(mon.latency_ns, 100), "n": len(mon.latency_ns)},
         "tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),

@@ -84,11 +84,15 @@ DLS_DAMPING = 1e-3
 ROTATION_WEIGHT_M_PER_RAD = 0.002
 STATUS_PERIOD_TICKS = 50  # 20 Hz
 BASE_PERIOD_TICKS = 10  # empty base command at 100 Hz
-PHASE_TARGET_NS = 60_000
-PHASE_GAIN = 0.25
-PHASE_MAX_SLEW_NS = 30_000
+PHASE_TARGET_NS = 80_000
+PHASE_GAIN = 0.1
+PHASE_MAX_SLEW_NS = 10_000
 #: Adjust the phase only on ticks that started on time (a late tick says nothing about the arrivals).
 PHASE_ON_TIME_NS = 30_000
+#: A tick whose master sample is due (one master period after the last one, give or take half a
+#: tick) waits up to this long past its deadline for it: a sample a little late then makes this tick
+#: instead of the next one (+1 ms).  Counted in the period error (bounded by this).
+MASTER_HOLD_NS = 60_000
 
 
 class State(IntEnum):
@@ -125,6 +129,7 @@ class SlaveOptions:
     max_accel: float = MAX_BENDING_ACCEL
     registration_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     phase_lock: bool = True
+    master_hold: bool = True
     seconds: float | None = None
 
 
@@ -424,6 +429,7 @@ class _Latest:
         self.sample = None
         self.rx_ns = 0
         self.count = 0
+        self.period_ns = 0.0  # the master's sample period, estimated from its t_sample_ns stamps
 
 
 def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) -> dict:
@@ -443,8 +449,12 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             invalid["master"].add(e)
             return
         with lock:
+            prev = master.sample
             master.sample, master.rx_ns = s, t_rx
             master.count += 1
+            if prev is not None and 0 < s.seq - prev.seq <= 4 and s.t_sample_ns > prev.t_sample_ns:
+                dt = (s.t_sample_ns - prev.t_sample_ns) / (s.seq - prev.seq)
+                master.period_ns = dt if master.period_ns == 0 else master.period_ns + 0.05 * (dt - master.period_ns)
 
     def take_states(t_rx: int) -> None:
         """Decode every plant state waiting in the ring (after the tick's command is out): the plant
@@ -473,9 +483,26 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     # for the tick (tick start - receive), the tick until the command's send stamp
     lat = {"transport": Histogram(), "wait": Histogram(), "tick": Histogram()}
     loop.extra_stats = lambda: {"latency_breakdown_us": {k: h.summary() for k, h in lat.items()}, "realtime": rt}
+    held_for = {"count": -1}
+
+    def hold(deadline: int, now: int) -> bool:
+        """Keep the tick waiting (bounded by MASTER_HOLD_NS) while the master's next sample is due."""
+        if not opts.master_hold or now - deadline >= MASTER_HOLD_NS:
+            return False
+        if held_for["count"] < 0:  # first poll of this tick: is a sample due?
+            mp, last = master.period_ns, master.sample
+            if mp == 0 or last is None or last.seq != last_mseq:
+                return False  # no estimate yet, or a fresh sample is already here
+            since = deadline - master.rx_ns
+            if not (mp - period // 2 <= since < mp + MASTER_HOLD_NS):
+                return False
+            held_for["count"] = master.count
+        return master.count == held_for["count"]
+
     try:
         while not stop.is_set():
-            now = loop.wait()
+            held_for["count"] = -1
+            now = loop.wait(hold)
             if end_ns is not None and now >= end_ns:
                 break
             with lock:
@@ -541,6 +568,8 @@ def add_slave_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--watchdog-ms", type=float, default=WATCHDOG_S * 1e3)
     p.add_argument("--registration-rpy-deg", default="0,0,0", help="R_reg (robot <- device) as roll,pitch,yaw")
     p.add_argument("--no-phase-lock", action="store_true", help="do not lock the tick phase to master arrivals")
+    p.add_argument("--no-master-hold", action="store_true",
+                   help="never wait past a deadline (up to %d us) for a master sample that is due" % (MASTER_HOLD_NS // 1000))
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
 
 
@@ -560,4 +589,5 @@ def options_from_args(a: argparse.Namespace) -> SlaveOptions:
         raise ConfigError(f"--watchdog-ms {a.watchdog_ms}: expected 0 < t <= 10000")
     return SlaveOptions(robot_file=a.robot, uncalibrated=a.uncalibrated, rate_hz=a.rate_hz, scale=a.scale,
                         align_tol_rad=math.radians(a.align_tol_deg), watchdog_s=a.watchdog_ms * 1e-3,
-                        registration_rpy_rad=rpy, phase_lock=not a.no_phase_lock, seconds=a.seconds)
+                        registration_rpy_rad=rpy, phase_lock=not a.no_phase_lock,
+                        master_hold=not a.no_master_hold, seconds=a.seconds)
