@@ -297,6 +297,9 @@ def decode_command(payload: bytes) -> JointCommand:
 
 # ------------------------------------------------------------------ plant state
 
+_STATE_STRUCTS: dict[int, struct.Struct] = {}
+
+
 def encode_state(seq: int, t_send_ns: int, command_seq: int, q_m: Sequence[float], bending_rad: Sequence[float],
                  tip_position_m, tip_quaternion) -> bytes:
     q = tuple(float(v) for v in q_m)
@@ -305,9 +308,12 @@ def encode_state(seq: int, t_send_ns: int, command_seq: int, q_m: Sequence[float
     if len(q) != 3 * K or len(b) != 2 * K or K < 1:
         raise DecodeError("size", f"q has {len(q)} and bending {len(b)} values; expected 3K and 2K, K >= 1")
     vals = q + b
-    return (_header(MessageKind.STATE, len(vals), seq, t_send_ns)
-            + _STATE_BODY.pack(command_seq, K, *(float(v) for v in tip_position_m), *_normalise(tip_quaternion))
-            + struct.pack(f"<{len(vals)}d", *vals))
+    st = _STATE_STRUCTS.get(len(vals))
+    if st is None:
+        st = _STATE_STRUCTS[len(vals)] = struct.Struct(HEADER.format + _STATE_BODY.format[1:] + f"{len(vals)}d")
+    x, y, z = tip_position_m
+    return st.pack(SCHEMA_VERSION, MessageKind.STATE, len(vals), seq, t_send_ns, command_seq, K, float(x), float(y),
+                   float(z), *_normalise(tip_quaternion), *vals)
 
 
 def decode_state(payload: bytes) -> PlantState:

@@ -35,7 +35,16 @@ its tick grid to the arrivals: each new sample's wait ``w`` moves the grid by
 ``-clip(PHASE_GAIN (w - PHASE_TARGET_NS), +-PHASE_MAX_SLEW_NS)``; the period
 stays 1 ms on average (same monotonic clock; the phase error is circular,
 and only ticks that started on time adjust it), single periods change by at
-most the slew.
+most the slew.  A sample still late (arrival jitter) would wait a whole
+extra tick, so a tick whose sample is due (one master period after the last
+arrival, estimated from the master's ``t_sample_ns``) may wait up to
+``MASTER_HOLD_NS`` past its deadline for it (``RateLoop.wait(hold)``; the
+period error counts it; ``--no-master-hold``).
+
+Timing (``teleop.clock.realtime_setup`` / ``loop_thread_setup``): the loop
+thread runs SCHED_FIFO on a CPU of its own, the node's other threads (zenoh's,
+the master callback) on the other CPUs; plant states wait in a ring buffer
+drained after each tick's command is out (no thread wake-up per state).
 """
 
 from __future__ import annotations
