@@ -47,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
     pe.add_argument("--seconds", type=float, default=10.0)
     pe.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
-    pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE")
+    pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap")
     pe.add_argument("--uncalibrated", action="store_true")
     pe.add_argument("--record", metavar="PATH.mcap", help="record every topic to this MCAP file")
     pe.add_argument("--summary-json", metavar="PATH", help="write the summary as JSON")

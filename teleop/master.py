@@ -43,7 +43,8 @@ from .geometry import matrix_from_rotvec, matmul3, quat_from_matrix, quat_multip
 from .slave import MOTION_SCALE
 from .transport import TOPIC_MASTER, Node, key_prefix, open_session
 
-__all__ = ["MASTER_RATE_HZ", "DeviceSample", "DeviceAdapter", "ScriptedDevice", "FileDevice", "KeyboardDevice",
+__all__ = ["MASTER_RATE_HZ", "DeviceSample", "DeviceAdapter", "ScriptedDevice", "FileDevice", "RecordingDevice",
+           "KeyboardDevice",
            "make_device", "MasterOptions", "run_master", "add_master_args", "options_from_args", "KEY_HELP"]
 
 MASTER_RATE_HZ = 500.0
@@ -110,36 +111,11 @@ class ScriptedDevice:
         pass
 
 
-class FileDevice:
-    """A CSV trajectory (``FILE_COLUMNS``, mm at the file's edge), interpolated, held after the end."""
+class _SampledDevice:
+    """Samples (t, position, quaternion, present, clutch) interpolated in time, held after the end."""
 
-    def __init__(self, path: str | Path):
-        p = Path(path)
-        try:
-            with p.open(newline="") as fh:
-                rows = list(csv.DictReader(fh))
-        except OSError as exc:
-            raise ConfigError(f"trajectory file {str(p)!r}: {exc.strerror}") from None
-        if not rows or any(c not in rows[0] for c in FILE_COLUMNS):
-            raise ConfigError(f"trajectory file {str(p)!r}: expected a CSV with columns {','.join(FILE_COLUMNS)}")
-        self.t, self.p, self.q, self.b = [], [], [], []
-        for i, r in enumerate(rows):
-            try:
-                t = float(r["t_s"])
-                pos = tuple(float(r[c]) * 1e-3 for c in ("x_mm", "y_mm", "z_mm"))
-                qt = tuple(float(r[c]) for c in ("qw", "qx", "qy", "qz"))
-                flags = (int(r["operator_present"]) != 0, int(r["clutch"]) != 0)
-            except (TypeError, ValueError):
-                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: non-numeric value") from None
-            n = math.sqrt(sum(x * x for x in qt))
-            if not all(math.isfinite(x) for x in (t,) + pos + qt) or n == 0.0:
-                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: non-finite value or zero quaternion")
-            if self.t and t <= self.t[-1]:
-                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: times must increase")
-            self.t.append(t)
-            self.p.append(pos)
-            self.q.append(tuple(x / n for x in qt))
-            self.b.append(flags)
+    def __init__(self, t, p, q, b):
+        self.t, self.p, self.q, self.b = t, p, q, b
         self._i = 0
 
     def read(self, t_s: float) -> DeviceSample:
@@ -159,10 +135,88 @@ class FileDevice:
             q1 = tuple(-x for x in q1)
         qt = tuple(a + f * (b - a) for a, b in zip(q0, q1))
         n = math.sqrt(sum(x * x for x in qt))
-        return DeviceSample(pos, tuple(x / n for x in qt), *self.b[i])
+        # buttons hold their last sampled value (no interpolation)
+        return DeviceSample(pos, tuple(x / n for x in qt), *(self.b[i + 1] if t_s >= t[i + 1] else self.b[i]))
 
     def close(self) -> None:
         pass
+
+
+class FileDevice(_SampledDevice):
+    """A CSV trajectory (``FILE_COLUMNS``, mm at the file's edge), interpolated, held after the end."""
+
+    def __init__(self, path: str | Path):
+        p = Path(path)
+        try:
+            with p.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        except OSError as exc:
+            raise ConfigError(f"trajectory file {str(p)!r}: {exc.strerror}") from None
+        except (UnicodeDecodeError, csv.Error):
+            raise ConfigError(f"trajectory file {str(p)!r}: not a CSV text file") from None
+        if not rows or any(c not in rows[0] for c in FILE_COLUMNS):
+            raise ConfigError(f"trajectory file {str(p)!r}: expected a CSV with columns {','.join(FILE_COLUMNS)}")
+        t_, p_, q_, b_ = [], [], [], []
+        for i, r in enumerate(rows):
+            try:
+                t = float(r["t_s"])
+                pos = tuple(float(r[c]) * 1e-3 for c in ("x_mm", "y_mm", "z_mm"))
+                qt = tuple(float(r[c]) for c in ("qw", "qx", "qy", "qz"))
+                flags = (int(r["operator_present"]) != 0, int(r["clutch"]) != 0)
+            except (TypeError, ValueError):
+                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: non-numeric value") from None
+            n = math.sqrt(sum(x * x for x in qt))
+            if not all(math.isfinite(x) for x in (t,) + pos + qt) or n == 0.0:
+                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: non-finite value or zero quaternion")
+            if t_ and t <= t_[-1]:
+                raise ConfigError(f"trajectory file {str(p)!r} row {i + 2}: times must increase")
+            t_.append(t)
+            p_.append(pos)
+            q_.append(tuple(x / n for x in qt))
+            b_.append(flags)
+        super().__init__(t_, p_, q_, b_)
+
+
+class RecordingDevice(_SampledDevice):
+    """The master stream (``.../master/pose``) of a recorded MCAP trial, replayed on its own clock.
+
+    Time zero is the first recorded sample (its device sample time); samples
+    whose payload does not decode are skipped and counted (``skipped``).
+    """
+
+    def __init__(self, path: str | Path):
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        p = Path(path)
+        t_, p_, q_, b_ = [], [], [], []
+        self.skipped = 0
+        try:
+            with p.open("rb") as fh:
+                for _, channel, message in make_reader(fh).iter_messages():
+                    if not channel.topic.endswith("/" + TOPIC_MASTER):
+                        continue
+                    try:
+                        s = msg.decode_master(message.data)
+                    except msg.DecodeError:
+                        self.skipped += 1
+                        continue
+                    t = s.t_sample_ns * 1e-9
+                    if t_ and t <= t_[-1]:
+                        self.skipped += 1
+                        continue
+                    t_.append(t)
+                    p_.append(s.position_m)
+                    q_.append(s.quaternion)
+                    b_.append((s.operator_present, s.clutch))
+        except OSError as exc:
+            raise ConfigError(f"recording {str(p)!r}: {exc.strerror}") from None
+        except (McapError, ValueError, EOFError) as exc:
+            raise ConfigError(f"recording {str(p)!r}: not a readable MCAP file ({exc})") from None
+        if len(t_) < 2:
+            raise ConfigError(f"recording {str(p)!r}: no master stream (topic .../{TOPIC_MASTER}) to replay")
+        t0 = t_[0]
+        super().__init__([t - t0 for t in t_], p_, q_, b_)
 
 
 class KeyboardDevice:
@@ -225,6 +279,8 @@ def make_device(o: MasterOptions, robot=None) -> DeviceAdapter:
         return ScriptedDevice(robot, o.device, o.scale, o.amplitude_rad, o.period_s, o.orientation_offset_rad)
     if o.device == "keyboard":
         return KeyboardDevice()
+    if str(o.device).endswith(".mcap"):
+        return RecordingDevice(o.device)
     return FileDevice(o.device)
 
 
@@ -261,7 +317,7 @@ def run_master(config, prefix: str | None, o: MasterOptions, stop: StopFlag,
 
 
 def add_master_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE", help="input device")
+    p.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap", help="input device")
     p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
     p.add_argument("--rate-hz", type=float, default=MASTER_RATE_HZ)
     p.add_argument("--scale", type=float, default=MOTION_SCALE, help="the slave's motion scaling (scripted paths)")

@@ -237,7 +237,9 @@ def test_session_tracking_calibrated_vs_uncalibrated(tmp_path):
     # every topic recorded; the master's stream as published (rates vary on a loaded machine)
     assert rec.get("slave/q_cmd", 0) > 2000 and rec.get("plant/state", 0) > 2000
     assert rec.get("master/pose", 0) >= 0.95 * pub["master"] > 500, (rec, pub)
-    # uncalibrated: visibly under-bends (larger error, close to its own static prediction)
-    u, _ = _session(tmp_path, "--uncalibrated")
+    # uncalibrated, driven by the recorded master stream of the first session (what-if replay of the
+    # same operator input): visibly under-bends (larger error, close to its own static prediction)
+    u, _ = _session(tmp_path, "--uncalibrated", "--master", str(tmp_path / "rec.mcap"))
+    assert u["slave"]["states"][-1] == "following"
     assert u["tracking_rms"]["position_m"] > 2.0 * s["tracking_rms"]["position_m"]
     assert u["tracking_rms"]["position_m"] <= 1.3 * e_unc + 0.1e-3
