@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
     pr.add_argument("--out", required=True, metavar="PATH.mcap")
     add_transport_args(pr)
+    pi = sub.add_parser("inspect", help="topics, counts, rates, duration and metadata of a recording")
+    pi.add_argument("file", metavar="FILE.mcap")
+    pi.add_argument("--json", action="store_true", help="print one JSON object")
     pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
     pe.add_argument("--seconds", type=float, default=10.0)
     pe.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
@@ -59,6 +62,15 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     from .clock import StopFlag, realtime_setup
     from .transport import config_from_args
+    if a.command == "inspect":
+        from .inspect import format_inspection, inspect_recording
+        try:
+            info = inspect_recording(a.file)
+        except CbrError as exc:
+            print(f"teleop inspect: error: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(info) if a.json else format_inspection(info))
+        return 0
     stop = StopFlag()
     rt = realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:

@@ -1,0 +1,59 @@
+"""`teleop inspect` on the shipped sample trial, a truncated copy and bad files."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+from mcap.reader import make_reader
+
+from teleop.errors import ConfigError
+from teleop.inspect import inspect_recording
+
+SAMPLE = os.path.join(os.path.dirname(__file__), "..", "recordings", "sample_circle_xu_simaan.mcap")
+TOPICS = ("master/pose", "slave/q_cmd", "slave/base_cmd", "slave/status", "plant/state", "plant/tracker")
+
+
+def _independent_counts(path):
+    counts = {}
+    with open(path, "rb") as fh:
+        for _, channel, _ in make_reader(fh).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def test_sample_trial_is_small_and_complete():
+    assert os.path.getsize(SAMPLE) <= 2 * 1024 * 1024
+    info = inspect_recording(SAMPLE)
+    assert info["summary"] is True
+    assert {t: v["count"] for t, v in info["topics"].items()} == _independent_counts(SAMPLE)
+    for topic in TOPICS:
+        assert any(name.endswith("/" + topic) for name in info["topics"]), topic
+    assert info["duration_s"] > 3.0
+    state = next(v for k, v in info["topics"].items() if k.endswith("/plant/state"))
+    assert 800 < state["rate_hz"] < 1010
+
+
+def test_truncated_recording_reports_what_it_can_read(tmp_path):
+    data = open(SAMPLE, "rb").read()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    info = inspect_recording(cut)
+    assert info["summary"] is False
+    full = _independent_counts(SAMPLE)
+    assert 0 < info["messages"] < sum(full.values())
+    for topic, v in info["topics"].items():
+        assert v["count"] <= full[topic]
+
+
+@pytest.mark.parametrize("content", [None, b"junk", b"\x89MCAP0\r\n" + b"\x00" * 40])
+def test_bad_files_are_one_clear_error(tmp_path, content):
+    path = tmp_path / "bad.mcap"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(ConfigError):
+        inspect_recording(path)
+    r = subprocess.run([sys.executable, "-m", "teleop.cli", "inspect", str(path)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
