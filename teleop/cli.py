@@ -43,6 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("record", help="write every topic of a robot to an MCAP file")
     pr.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
     pr.add_argument("--out", required=True, metavar="PATH.mcap")
+    pr.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
+                    help="a session parameter for the recording's 'session' metadata record (repeatable)")
     add_transport_args(pr)
     pi = sub.add_parser("inspect", help="topics, counts, rates, duration and metadata of a recording")
     pi.add_argument("file", metavar="FILE.mcap")
@@ -88,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             _result(run_plant(config_from_args(a, "plant"), None, o, stop))
         elif a.command == "record":
             from .recorder import run_recorder
-            _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop))
+            session_params = dict(m.split("=", 1) if "=" in m else (m, "") for m in a.meta)
+            _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop, session_params))
         elif a.command == "session":
             from .session import SessionOptions, format_summary, run_session
             if not (0 < a.seconds <= 86400):

@@ -18,7 +18,8 @@ __all__ = ["inspect_recording", "format_inspection"]
 def inspect_recording(path: str | Path) -> dict:
     """Return ``{path, bytes, summary, start_ns, end_ns, duration_s, messages, topics, metadata}``.
 
-    ``topics`` maps each channel's topic to ``{count, rate_hz, message_encoding}``; times are the
+    ``topics`` maps each channel's topic to ``{count, rate_hz, message_encoding}`` (rate over the
+    topic's own first-to-last samples); times are the
     recording's log times (ns); ``summary`` is False when the file had no summary section.
     """
     from mcap.exceptions import McapError
@@ -41,6 +42,10 @@ def inspect_recording(path: str | Path) -> dict:
                     topics[ch.topic] = {"count": int(st.channel_message_counts.get(cid, 0)),
                                         "message_encoding": ch.message_encoding}
                 start, end = st.message_start_time, st.message_end_time
+                for _, ch, m in reader.iter_messages(log_time_order=False):
+                    t = topics[ch.topic]
+                    t["first_ns"] = min(t.get("first_ns", m.log_time), m.log_time)
+                    t["last_ns"] = max(t.get("last_ns", m.log_time), m.log_time)
                 try:
                     for m in reader.iter_metadata():
                         metadata[m.name] = dict(m.metadata)
@@ -61,7 +66,10 @@ def inspect_recording(path: str | Path) -> dict:
                         elif isinstance(rec, Message):
                             ch = channels.get(rec.channel_id)
                             if ch is not None:
-                                topics[ch.topic]["count"] += 1
+                                t = topics[ch.topic]
+                                t["count"] += 1
+                                t["first_ns"] = min(t.get("first_ns", rec.log_time), rec.log_time)
+                                t["last_ns"] = max(t.get("last_ns", rec.log_time), rec.log_time)
                             start = rec.log_time if start is None else min(start, rec.log_time)
                             end = rec.log_time if end is None else max(end, rec.log_time)
                         elif isinstance(rec, Metadata):
@@ -76,7 +84,9 @@ def inspect_recording(path: str | Path) -> dict:
         raise ConfigError(f"{str(p)!r}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
     duration = (end - start) * 1e-9 if start is not None and end is not None else 0.0
     for t in topics.values():
-        t["rate_hz"] = t["count"] / duration if duration > 0 else 0.0
+        # each topic's rate over its own first-to-last samples (a node may start later or stop earlier)
+        span = (t.pop("last_ns", 0) - t.pop("first_ns", 0)) * 1e-9
+        t["rate_hz"] = (t["count"] - 1) / span if span > 0 and t["count"] > 1 else 0.0
     return {
         "path": str(p),
         "bytes": size,
@@ -100,5 +110,7 @@ def format_inspection(info: dict) -> str:
     for name, t in info["topics"].items():
         lines.append(f"{name:<40}{t['count']:>10}{t['rate_hz']:>10.1f}  {t['message_encoding']}")
     for name, md in info["metadata"].items():
-        lines.append(f"metadata  {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
+        shown = (f"{k}={v}" if "\n" not in v and len(v) <= 80 else f"{k}=<{len(v.splitlines())} lines>"
+                 for k, v in md.items())
+        lines.append(f"metadata  {name}: " + ", ".join(shown))
     return "\n".join(lines)

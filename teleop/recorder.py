@@ -14,10 +14,10 @@ zenoh's threads wait for the disk.
 
 from __future__ import annotations
 
+import math
 import queue
 import struct
 import threading
-import time
 from pathlib import Path
 
 import cbr
@@ -28,14 +28,50 @@ from .clock import StopFlag
 from .errors import ConfigError
 from .transport import Node, key_prefix, open_session
 
-__all__ = ["CHUNK_BYTES", "run_recorder", "BINARY_ENCODING"]
+__all__ = ["CHUNK_BYTES", "run_recorder", "recording_metadata", "BINARY_ENCODING"]
 
 CHUNK_BYTES = 64 * 1024
 BINARY_ENCODING = "cbr-binary-v1"
 _T_SEND = struct.Struct("<q")
 
 
-def run_recorder(config, prefix: str | None, robot_file: str, out: str, stop: StopFlag) -> dict:
+def _dist_version(name: str) -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def recording_metadata(desc, robot_file: str, session_params: dict[str, str] | None = None) -> dict[str, dict[str, str]]:
+    """The metadata records of a recording: robot description, calibration, software, session parameters."""
+    import platform
+
+    import numpy
+
+    try:
+        toml_text = Path(robot_file).read_text()
+    except OSError:
+        toml_text = ""
+    cal = {}
+    for k, s in enumerate(desc.segments):
+        cal[f"segments[{k}].kappa"] = repr(s.calibration.kappa)
+        cal[f"segments[{k}].theta_lc_deg"] = repr(math.degrees(s.calibration.theta_lc_rad))
+        cal[f"segments[{k}].plant_kappa"] = repr(s.plant_calibration.kappa)
+        cal[f"segments[{k}].plant_theta_lc_deg"] = repr(math.degrees(s.plant_calibration.theta_lc_rad))
+    return {
+        "robot": {"name": desc.name, "file": str(robot_file), "description_toml": toml_text},
+        "calibration": cal,
+        "software": {"cbr": cbr.__version__, "python": platform.python_version(), "numpy": numpy.__version__,
+                     "eclipse-zenoh": _dist_version("eclipse-zenoh"), "mcap": _dist_version("mcap"),
+                     "message_schema_version": str(msg.SCHEMA_VERSION)},
+        "session": {str(k): str(v) for k, v in (session_params or {}).items()},
+    }
+
+
+def run_recorder(config, prefix: str | None, robot_file: str, out: str, stop: StopFlag,
+                 session_params: dict[str, str] | None = None) -> dict:
     desc = cbr.load_robot(robot_file)
     prefix = prefix or key_prefix(desc.name)
     path = Path(out)
@@ -49,6 +85,8 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str, stop: St
     node.subscribe_keys("**", lambda key, payload, t_rx: q.put((key, payload, t_rx)))
     w = Writer(fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
     w.start(profile="", library="cbr-teleop")
+    for name, record in recording_metadata(desc, robot_file, session_params).items():
+        w.add_metadata(name, record)
     schema_bin = w.register_schema("cbr.teleop.binary", "", b"")  # documented in docs/messages.md
     channels: dict[str, int] = {}
     counts: dict[str, int] = {}

@@ -30,8 +30,15 @@ def test_sample_trial_is_small_and_complete():
     for topic in TOPICS:
         assert any(name.endswith("/" + topic) for name in info["topics"]), topic
     assert info["duration_s"] > 3.0
-    state = next(v for k, v in info["topics"].items() if k.endswith("/plant/state"))
-    assert 800 < state["rate_hz"] < 1010
+    rates = {k.split("/", 2)[2]: v["rate_hz"] for k, v in info["topics"].items()}
+    assert rates["plant/state"] == pytest.approx(1000, rel=0.05)
+    assert rates["master/pose"] == pytest.approx(500, rel=0.05)
+    assert rates["plant/tracker"] == pytest.approx(60, rel=0.05)
+    # the metadata records: robot description, calibration, software, session parameters
+    md = info["metadata"]
+    assert md["robot"]["description_toml"] == open(os.path.join(os.path.dirname(SAMPLE), "..", md["robot"]["file"])).read()
+    assert float(md["calibration"]["segments[0].plant_kappa"]) == pytest.approx(1.169)
+    assert md["software"]["message_schema_version"] == "1" and md["session"]["master"] == "circle"
 
 
 def test_truncated_recording_reports_what_it_can_read(tmp_path):
