@@ -269,6 +269,15 @@ def ic_plus(z, a, p, deriv: bool = False):
     return (r[1], r[3]) if deriv else r[1]
 
 
+def _minus_pair(z, a, p, deriv):
+    """I1-, Ic- (Eqs. 27-28) from one evaluation, as :func:`_plus` returns I1+, Ic+."""
+    r = _plus_noninflectional(*np.broadcast_arrays(*(np.asarray(v, float) for v in (z, a, -np.asarray(p)))), deriv)
+    if not deriv:
+        return r
+    (d1z, d1a, d1p), (dcz, dca, dcp) = r[2], r[3]
+    return r[0], r[1], (d1z, d1a, -d1p), (dcz, dca, -dcp)
+
+
 def i1_minus(z, a, p, deriv: bool = False):
     """Eq. (27): int_0^z dt / sqrt(a - p cos t), a > p.
 
@@ -343,7 +352,7 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False, de
     dI1 = np.full(shape + (4,), np.nan)
     dIc = np.full(shape + (4,), np.nan)
 
-    def accumulate(case, terms, prim1, primc, sign_c, p):
+    def accumulate(case, terms, pair, sign_c, p):
         """Sum s_k prim(z_k, a, p) with z_k = z0 + zphi*phi + zalpha*alpha, into I1, Ic (and partials)."""
         nonlocal I1, Ic, dI1, dIc
         aa, pp = np.where(case, a, 2.0), np.where(case, p, 1.0)
@@ -354,15 +363,14 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False, de
         for z, s_k, z_phi, z_alpha in terms:
             z = np.where(case, z, 0.0)
             if deriv:
-                g1, (g1z, g1a, g1p) = prim1(z, aa, pp, deriv=True)
-                gc, (gcz, gca, gcp) = primc(z, aa, pp, deriv=True)
+                g1, gc, (g1z, g1a, g1p), (gcz, gca, gcp) = pair(z, aa, pp, True)
                 z_q = (0.0, z_phi, 0.0, z_alpha)
                 p_q = (1.0, 0.0, 0.0, 0.0)
                 for q in range(4):
                     d1[..., q] += s_k * (g1z * z_q[q] + g1a * a_q[q] + g1p * p_q[q])
                     dc[..., q] += s_k * (gcz * z_q[q] + gca * a_q[q] + gcp * p_q[q])
             else:
-                g1, gc = prim1(z, aa, pp), primc(z, aa, pp)
+                g1, gc = pair(z, aa, pp, False)
             v1 = v1 + s_k * g1
             vc = vc + s_k * gc
         I1 = np.where(case, v1, I1)
@@ -379,13 +387,13 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False, de
     c3 = mono & (phi <= 0) & (alpha + phi > 0)
     c4 = mono & (phi <= 0) & (alpha + phi <= 0)
     if np.any(c1):
-        accumulate(c1, ((np.pi - phi, 1.0, -1.0, 0.0), (np.pi - alpha - phi, -1.0, -1.0, -1.0)), i1_plus, ic_plus, -1.0, f)
+        accumulate(c1, ((np.pi - phi, 1.0, -1.0, 0.0), (np.pi - alpha - phi, -1.0, -1.0, -1.0)), _plus, -1.0, f)
     if np.any(c2):
-        accumulate(c2, ((alpha + phi - np.pi, 1.0, 1.0, 1.0), (np.pi - phi, 1.0, -1.0, 0.0)), i1_plus, ic_plus, -1.0, f)
+        accumulate(c2, ((alpha + phi - np.pi, 1.0, 1.0, 1.0), (np.pi - phi, 1.0, -1.0, 0.0)), _plus, -1.0, f)
     if np.any(c4):
-        accumulate(c4, ((alpha + phi + np.pi, 1.0, 1.0, 1.0), (np.pi + phi, -1.0, 1.0, 0.0)), i1_plus, ic_plus, -1.0, f)
+        accumulate(c4, ((alpha + phi + np.pi, 1.0, 1.0, 1.0), (np.pi + phi, -1.0, 1.0, 0.0)), _plus, -1.0, f)
     if np.any(c3):
-        accumulate(c3, ((alpha + phi, 1.0, 1.0, 1.0), (-phi, 1.0, -1.0, 0.0)), i1_minus, ic_minus, 1.0, f)
+        accumulate(c3, ((alpha + phi, 1.0, 1.0, 1.0), (-phi, 1.0, -1.0, 0.0)), _minus_pair, 1.0, f)
 
     # Turning points: in t = pi - theta the band a + f cos t >= 0 is |t| <= t_max.
     turning = (turn_tip | turn_base) & ~zero
@@ -400,7 +408,7 @@ def backbone_integrals(f, phi, m, alpha, EI, turn_base=False, turn_tip=False, de
         signL = np.where(turn_tip, 1.0, -1.0)
         # the two end pieces: sign0 K(t0) + signL K(tL), K the odd extension of I1+ / Ic+
         ends = ((t0, sign0, -1.0, 0.0), (tL, signL, -1.0, -1.0))
-        accumulate(turning, _signed_terms(ends), i1_plus, ic_plus, -1.0, fs)
+        accumulate(turning, _signed_terms(ends), _plus, -1.0, fs)
         # complete integrals at the turning angle, directly (an amplitude computed
         # as arcsin(~1) would lose half the digits)
         mp = (aa + fs) / (2.0 * fs)
