@@ -248,12 +248,20 @@ def _plus(z, a, p, deriv):
         return _plus_noninflectional(z, a, p, deriv)
     if np.all(infl):
         return _plus_inflectional(z, a, p, deriv)
-    r1 = _plus_noninflectional(z, np.where(infl, p + 1.0, a), p, deriv)
-    r2 = _plus_inflectional(z, np.where(infl, a, 0.0), np.where(infl, p, 1.0), deriv)
-    out = [np.where(infl, r2[0], r1[0]), np.where(infl, r2[1], r1[1])]
+    # each branch on its own elements only
+    i2, i1 = np.nonzero(infl), np.nonzero(~infl)
+    r1 = _plus_noninflectional(z[i1], a[i1], p[i1], deriv)
+    r2 = _plus_inflectional(z[i2], a[i2], p[i2], deriv)
+
+    def merge(v1, v2):
+        out = np.empty(z.shape)
+        out[i1], out[i2] = v1, v2
+        return out
+
+    out = [merge(r1[0], r2[0]), merge(r1[1], r2[1])]
     if deriv:
         for k in (2, 3):
-            out.append(tuple(np.where(infl, b, c) for c, b in zip(r1[k], r2[k])))
+            out.append(tuple(merge(c, b) for c, b in zip(r1[k], r2[k])))
     return tuple(out)
 
 
