@@ -26,11 +26,18 @@ def _result(d: dict) -> None:
     print(RESULT_PREFIX + json.dumps(d, default=str), flush=True)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad command-line input: one line on stderr and exit 2 (no usage dump, no traceback)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import master, plant, slave
     from .transport import add_transport_args
-    p = argparse.ArgumentParser(prog="teleop", description="master-slave telemanipulation over zenoh")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="teleop", description="master-slave telemanipulation over zenoh")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     pm = sub.add_parser("master", help="operator input device at 500 Hz")
     master.add_master_args(pm)
     add_transport_args(pm)

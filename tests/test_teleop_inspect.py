@@ -64,3 +64,11 @@ def test_bad_files_are_one_clear_error(tmp_path, content):
                        timeout=60)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args", [["session", "--bogus"], ["session", "--seconds", "x"], ["inspect"], []])
+def test_bad_command_line_is_one_line_and_exit_2(args):
+    r = subprocess.run([sys.executable, "-m", "teleop.cli", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("teleop") and "error:" in lines[0], r.stderr
