@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .elliptic import backbone_integrals
+from .elliptic import backbone_integrals_fast
 from .errors import CbrError, ConvergenceError, ParameterError
 from .params import BETA, Resolution, SubsegmentGeometry, check_finite, mode2
 from .subsegment import SubsegmentSolution, full_constraints, solve_subsegment
@@ -276,6 +276,12 @@ def _polar(gx, gy):
     return gx, f, np.arctan2(gy, gx)
 
 
+def _integrals(f, phi, m, alpha, EI, turn_base, jacobian: bool):
+    """Table 2 integrals (and partials) on the plain-float path (cbr.elliptic.backbone_integrals_fast)."""
+    res = backbone_integrals_fast(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool))
+    return res if jacobian else res[:3]
+
+
 def _integrals_batch(U_blocks, EI, turn_base, jacobian: bool):
     """backbone_integrals of several subsegments in one call: U_blocks (n, 14), turn_base (n, 4).
 
@@ -283,8 +289,7 @@ def _integrals_batch(U_blocks, EI, turn_base, jacobian: bool):
     """
     U_blocks = np.asarray(U_blocks, float)
     gx, f, phi = _polar(U_blocks[:, 0:4], U_blocks[:, 4:8])
-    res = backbone_integrals(f, phi, U_blocks[:, 8:12], U_blocks[:, 12:13], EI[None, :],
-                             turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+    res = _integrals(f, phi, U_blocks[:, 8:12], U_blocks[:, 12:13], EI[None, :], turn_base, jacobian)
     return [tuple(v[t] for v in res) for t in range(U_blocks.shape[0])]
 
 
@@ -302,7 +307,7 @@ def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jaco
     EI = geom.EI
     r = geom.pitch_radius_m
     if integrals is None:
-        res = backbone_integrals(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool), deriv=jacobian)
+        res = _integrals(f, phi, m, alpha, EI, turn_base, jacobian)
     else:
         res = integrals
     I1, Ic, Is = res[:3]
