@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
-import time
 
 import numpy as np
+
+from timing import median_ms
 
 import cbr
 from cbr import loads
@@ -29,13 +29,6 @@ BUDGET_MS = 5.0
 BUDGET_N10_MS = 20.0
 
 
-def median_ms(fun, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fun()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def main() -> None:

@@ -22,6 +22,8 @@ import sys
 import time
 
 import numpy as np
+
+from timing import median_ms
 from scipy.optimize import minimize
 
 from cbr import SubsegmentGeometry, mode1, mode2, solve_subsegment
@@ -30,13 +32,6 @@ from cbr.subsegment import _objective, _scales, circular_guess, reduced_constrai
 DEG = math.pi / 180.0
 
 
-def median_ms(fun, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fun()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def slsqp(alpha, delta, geom, res, analytic: bool):

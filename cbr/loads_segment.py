@@ -39,7 +39,7 @@ import numpy as np
 from . import loads as _L
 from .errors import ConvergenceError, ParameterError
 from .params import Resolution, mode2
-from .segment import SegmentGeometry, SegmentSolution, rotation_bds_from_sps
+from .segment import BackboneTotals, SegmentGeometry, SegmentSolution, rotation_bds_from_sps
 
 __all__ = ["LoadedSegment", "deflect_segment", "deflect_segment_delta_held", "restore_segment", "potential_energy_j",
            "SEGMENT_TARGETS", "WRENCH_FRAMES"]
@@ -64,7 +64,7 @@ def _cross(a, b):
 
 
 @dataclass(frozen=True)
-class LoadedSegment:
+class LoadedSegment(BackboneTotals):
     """Equilibrium of a loaded segment.  ``subsegments[t-1]`` is subsegment t (SPS^(t) quantities)."""
 
     geometry: SegmentGeometry
@@ -81,16 +81,6 @@ class LoadedSegment:
     @property
     def alpha_rad(self) -> np.ndarray:
         return np.array([s.alpha_rad for s in self.subsegments])
-
-    @property
-    def backbone_lengths_m(self) -> np.ndarray:
-        """(4,) total lengths of backbones 1, 2, 3, p."""
-        return np.sum([s.length_m for s in self.subsegments], axis=0)
-
-    @property
-    def q_m(self) -> np.ndarray:
-        L = self.backbone_lengths_m
-        return L[:3] - L[3]
 
     @property
     def tip_position_base_m(self) -> np.ndarray:

@@ -37,7 +37,7 @@ from .subsegment import (
     solve_subsegment,
 )
 
-__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps", "subsegment_backbone_points", "homogeneous", "THETA_0"]
+__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps", "subsegment_backbone_points", "homogeneous", "BackboneTotals", "THETA_0"]
 
 #: Tangent angle of a straight segment (Nomenclature: theta_0 = pi/2).
 THETA_0 = 0.5 * math.pi
@@ -103,8 +103,23 @@ def rotation_bds_from_sps(delta: float) -> np.ndarray:
     return np.array([[0.0, -c, -s], [0.0, s, -c], [1.0, 0.0, 0.0]])
 
 
+class BackboneTotals:
+    """Eqs. (31) and (33) for any result with ``subsegments`` carrying ``length_m`` (4,)."""
+
+    @property
+    def backbone_lengths_m(self) -> np.ndarray:
+        """(4,) L_1, L_2, L_3, L (Eq. 31 and Nomenclature)."""
+        return np.sum([s.length_m for s in self.subsegments], axis=0)
+
+    @property
+    def q_m(self) -> np.ndarray:
+        """(3,) actuation q_i = L_i - L (Eq. 33); negative: the backbone is pulled in."""
+        Lb = self.backbone_lengths_m
+        return Lb[:3] - Lb[3]
+
+
 @dataclass(frozen=True)
-class SegmentSolution:
+class SegmentSolution(BackboneTotals):
     """Equilibrium of a segment.  SI units, frames in docs/conventions.md.
 
     ``subsegments[t-1]`` is subsegment t (t = 1 distal).
@@ -126,17 +141,6 @@ class SegmentSolution:
     def theta_l_rad(self) -> float:
         """Tip tangent angle theta_L = theta_0 - sum alpha (Eq. 32); pi/2 is straight."""
         return THETA_0 - float(self.alpha_rad.sum())
-
-    @property
-    def backbone_lengths_m(self) -> np.ndarray:
-        """(4,) L_1, L_2, L_3, L (Eq. 31 and Nomenclature)."""
-        return np.sum([s.length_m for s in self.subsegments], axis=0)
-
-    @property
-    def q_m(self) -> np.ndarray:
-        """(3,) actuation q_i = L_i - L (Eq. 33); negative: the backbone is pulled in."""
-        Lb = self.backbone_lengths_m
-        return Lb[:3] - Lb[3]
 
     @property
     def tau_n(self) -> np.ndarray:
