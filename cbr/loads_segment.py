@@ -75,14 +75,6 @@ class LoadedSegment(BackboneTotals):
     residual: float
 
     @property
-    def delta_rad(self) -> float:
-        return self.subsegments[0].delta_rad
-
-    @property
-    def alpha_rad(self) -> np.ndarray:
-        return np.array([s.alpha_rad for s in self.subsegments])
-
-    @property
     def tip_position_base_m(self) -> np.ndarray:
         """G_p^(1) in the proximal SPS^(n) (x along z_b, y along -x_1), (2,)."""
         return _tip(self.subsegments)

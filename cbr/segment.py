@@ -104,7 +104,17 @@ def rotation_bds_from_sps(delta: float) -> np.ndarray:
 
 
 class BackboneTotals:
-    """Eqs. (31) and (33) for any result with ``subsegments`` carrying ``length_m`` (4,)."""
+    """Eqs. (31) and (33) for any result with ``subsegments`` carrying ``length_m`` (4,), ``alpha_rad``
+    and ``delta_rad`` (an unloaded or a loaded segment)."""
+
+    @property
+    def delta_rad(self) -> float:
+        return self.subsegments[0].delta_rad
+
+    @property
+    def alpha_rad(self) -> np.ndarray:
+        """(n,) bending angle of every subsegment, t = 1 first."""
+        return np.array([s.alpha_rad for s in self.subsegments])
 
     @property
     def backbone_lengths_m(self) -> np.ndarray:
@@ -127,15 +137,6 @@ class SegmentSolution(BackboneTotals):
 
     geometry: SegmentGeometry
     subsegments: tuple[SubsegmentSolution, ...]
-
-    @property
-    def delta_rad(self) -> float:
-        return self.subsegments[0].delta_rad
-
-    @property
-    def alpha_rad(self) -> np.ndarray:
-        """(n,) bending angle of every subsegment, t = 1 first."""
-        return np.array([s.alpha_rad for s in self.subsegments])
 
     @property
     def theta_l_rad(self) -> float:

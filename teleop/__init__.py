@@ -2,12 +2,17 @@
 
 Nodes (each its own process, ``teleop master|slave|plant|record``; all together ``teleop session``):
 
-* :mod:`teleop.master`: operator device adapters (scripted circle/figure8, CSV file, keyboard) at 500 Hz;
+* :mod:`teleop.master`: operator device adapters (scripted circle/figure8, CSV file, recorded MCAP trial,
+  keyboard) at 500 Hz;
 * :mod:`teleop.slave`: the 1 kHz controller (dVRK semantics, limits, watchdog, DLS follower);
 * :mod:`teleop.plant`: the simulated robot (exact model by table), state at 1 kHz, tracker at 60 Hz;
-* :mod:`teleop.recorder`: every topic to MCAP; :mod:`teleop.session`: orchestration and summary.
+* :mod:`teleop.recorder`: every topic to MCAP; :mod:`teleop.inspect`: what a recording holds;
+  :mod:`teleop.session`: orchestration and summary.
 
 Messages: :mod:`teleop.messages` and docs/messages.md; transport: :mod:`teleop.transport`.
 """
 
-__all__ = ["messages", "transport", "clock", "geometry", "master", "slave", "plant", "recorder", "session", "errors"]
+#: The robot every node uses unless told otherwise (the paper's 7.5 mm robot), relative to the repository.
+DEFAULT_ROBOT_FILE = "robots/xu_simaan_7p5mm.toml"
+
+__all__ = ["DEFAULT_ROBOT_FILE", "messages", "transport", "clock", "geometry", "master", "slave", "plant", "recorder", "session", "errors"]

@@ -16,6 +16,8 @@ import sys
 
 from cbr.errors import CbrError
 
+from . import DEFAULT_ROBOT_FILE
+
 __all__ = ["main"]
 
 
@@ -48,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     plant.add_plant_args(pp)
     add_transport_args(pp)
     pr = sub.add_parser("record", help="write every topic of a robot to an MCAP file")
-    pr.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    pr.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     pr.add_argument("--out", required=True, metavar="PATH.mcap")
     pr.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                     help="a session parameter for the recording's 'session' metadata record (repeatable)")
@@ -58,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     pi.add_argument("--json", action="store_true", help="print one JSON object")
     pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
     pe.add_argument("--seconds", type=float, default=10.0)
-    pe.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    pe.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap")
     pe.add_argument("--uncalibrated", action="store_true")
     pe.add_argument("--record", metavar="PATH.mcap", help="record every topic to this MCAP file")
@@ -81,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(info) if a.json else format_inspection(info))
         return 0
     stop = StopFlag()
-    rt = realtime_setup({"record": "logger"}.get(a.command, a.command))
+    realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:
         if a.command == "master":
             from .master import options_from_args, run_master

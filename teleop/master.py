@@ -36,6 +36,7 @@ from typing import Callable, Protocol
 
 import cbr
 
+from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
 from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import ConfigError
@@ -264,7 +265,7 @@ class KeyboardDevice:
 @dataclass
 class MasterOptions:
     device: str = "circle"
-    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    robot_file: str = DEFAULT_ROBOT_FILE
     rate_hz: float = MASTER_RATE_HZ
     scale: float = MOTION_SCALE
     amplitude_rad: float = CIRCLE_AMPLITUDE_RAD
@@ -318,7 +319,7 @@ def run_master(config, prefix: str | None, o: MasterOptions, stop: StopFlag,
 
 def add_master_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap", help="input device")
-    p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    p.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     p.add_argument("--rate-hz", type=float, default=MASTER_RATE_HZ)
     p.add_argument("--scale", type=float, default=MOTION_SCALE, help="the slave's motion scaling (scripted paths)")
     p.add_argument("--amplitude-deg", type=float, default=math.degrees(CIRCLE_AMPLITUDE_RAD))

@@ -58,6 +58,7 @@ import cbr
 from cbr.circular import STANDARD_ANGULAR_POSITIONS_RAD
 from cbr.errors import ConvergenceError
 
+from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
 from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import DecodeError
@@ -199,7 +200,7 @@ class ExactInverse:
 
 @dataclass
 class PlantOptions:
-    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    robot_file: str = DEFAULT_ROBOT_FILE
     rate_hz: float = PLANT_RATE_HZ
     tracker_rate_hz: float = TRACKER_RATE_HZ
     actuator_rate_m_s: float = ACTUATOR_RATE_M_S
@@ -334,7 +335,7 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
 
 
 def add_plant_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE")
+    p.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     p.add_argument("--rate-hz", type=float, default=PLANT_RATE_HZ)
     p.add_argument("--kappa", type=float, default=None, help="true calibration kappa (default: the description's plant)")
     p.add_argument("--actuator-rate-mm-s", type=float, default=ACTUATOR_RATE_M_S * 1e3)

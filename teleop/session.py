@@ -28,12 +28,12 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 import cbr
 
+from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
 from .clock import StopFlag
 from .errors import DecodeError, TeleopError
@@ -56,7 +56,7 @@ MONITOR_INBOX_CAPACITY = 32768
 @dataclass
 class SessionOptions:
     seconds: float = 10.0
-    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    robot_file: str = DEFAULT_ROBOT_FILE
     master: str = "circle"
     uncalibrated: bool = False
     record: str | None = None

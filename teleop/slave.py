@@ -61,6 +61,7 @@ import numpy as np
 import cbr
 from cbr.multisegment import MultiSegmentRobot
 
+from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
 from .clock import loop_thread_setup, Histogram, RateLoop, StopFlag
 from .errors import DecodeError
@@ -127,7 +128,7 @@ _FLAG_NAMES = tuple((int(f), f.name.lower()) for f in Flags)
 
 @dataclass
 class SlaveOptions:
-    robot_file: str = "robots/xu_simaan_7p5mm.toml"
+    robot_file: str = DEFAULT_ROBOT_FILE
     uncalibrated: bool = False
     rate_hz: float = SLAVE_RATE_HZ
     scale: float = MOTION_SCALE
@@ -569,7 +570,7 @@ def _status(ctl, loop, invalid, node, seq, final) -> bytes:
 
 
 def add_slave_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml", metavar="FILE", help="robot description (TOML)")
+    p.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE", help="robot description (TOML)")
     p.add_argument("--uncalibrated", action="store_true", help="controller with kappa = 1, theta_Lc = 0 (Eq. 36)")
     p.add_argument("--rate-hz", type=float, default=SLAVE_RATE_HZ)
     p.add_argument("--scale", type=float, default=MOTION_SCALE, help="motion scaling master -> robot")
