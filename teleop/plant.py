@@ -8,17 +8,44 @@ measurement of the tip pose with seeded Gaussian noise
 
 The true robot
 --------------
-Segment k's own actuation (q minus the geometric pass-through of the proximal
-segments' true bends) is divided by the plant's calibration ``kappa`` (the
-robot description's ``[segments.plant]``, default its ``calibration``: the
-paper's kappa = 1.169 for the 7.5 mm robot) and inverted through the
-**exact** model (elliptic integrals, mode 1): the bend whose exact q is
-closest (least squares in the circular model's coordinates) to it.  A
-controller using kappa = 1 (``--uncalibrated``) therefore under-bends by
-about 1/1.169.  The tip pose is the primary's arc (exact in mode 1 for equal
-subsegment lengths).  A segment the exact model cannot solve (non-standard
-angular positions) uses the circular model with the plant calibration,
-announced on stderr.  No tip load yet.
+The robot description's ``[segments.plant]`` calibration (default: the
+controller's ``[segments.calibration]``; the paper's kappa = 1.169,
+theta_Lc = 15.21 deg for the 7.5 mm robot) is the plant's true calibration
+**relative to the controller's circular model**, exactly as the paper's
+Eq. (38) was measured (Fig. 12: actuation from the circular Eq. 36, bend
+measured).  Per segment k and tick:
+
+1. own actuation ``q_own`` = q minus the geometric pass-through of the
+   proximal segments' true bends;
+2. its Eq. (36) bend ``c = pinv(J_q36) q_own`` (the bend the uncalibrated
+   circular model assigns to it; magnitude ``theta_36``, direction ``delta``);
+3. Eq. (38) inverted: the true bend magnitude is
+   ``theta = max(0, theta_36 + o) / kappa``, ``o = (kappa - 1) theta_0 - theta_Lc``
+   (``o = 0`` for every calibration :class:`cbr.Calibration` accepts, so
+   ``theta = theta_36 / kappa``);
+4. the **exact** model (elliptic integrals, mode 1, ``ExactInverse``) adds
+   what a two-parameter calibration cannot represent: the bend the exact
+   robot takes under the circular actuation of step 3's bend, divided by its
+   mean radial gain over delta at that magnitude (``ExactInverse.radial_gain_table``).  So the
+   exact model's three-fold anisotropy in delta (about +-1.5 % of the bend at
+   25 deg for one 30 mm subsegment) and its bend-direction error (up to 0.9 deg
+   at 25 deg) stay, but its radial mean is the description's calibration.
+
+Why step 4 normalises: the exact model's q is not the circular one (the
+circular q is its linearisation at straight; the difference grows as
+theta^3).  Inverting the exact model directly (what this plant did before)
+gave a controller with kappa = 1 about 1/1.23 of the bend at 25 deg instead of
+1/1.169 and a fully calibrated one still 6.5 % short: the plant's effective
+calibration depended on the bend range, so no recording could recover the
+description's values and the calibration would not close the loop.  With the
+normalisation a least-squares fit of Eq. (38) over a trajectory covering the
+delta circle recovers kappa and theta_Lc (``cbr calibrate``, tests/test_calibrate_e2e.py).
+
+The tip pose is the primary's arc (exact in mode 1 for equal subsegment
+lengths).  A segment the exact model cannot solve (non-standard angular
+positions) or ``--model circular`` uses steps 1-3 only (Eq. 39 exactly),
+announced on stderr.  With ``--kappa`` the plant's theta_Lc follows it
+(``(kappa - 1) 90 deg``).  No tip load yet.
 
 Keeping the rate (``ExactInverse``)
 -----------------------------------
@@ -76,6 +103,9 @@ TRACKER_ANGLE_SIGMA_RAD = math.radians(0.2)
 TABLE_THETA_STEP_RAD = math.radians(5.0)
 TABLE_DELTA_STEP_RAD = math.radians(10.0)
 INVERSE_GRID_N = 121
+#: The exact model's mean radial gain is tabulated on this many bends (0 to the table's edge) x directions.
+RADIAL_GAIN_N_THETA = 61
+RADIAL_GAIN_N_DELTA = 72
 TABLE_VERSION = 1
 
 
@@ -197,6 +227,24 @@ class ExactInverse:
             u, v = u * self.theta_max / th, v * self.theta_max / th
         return u, v
 
+    def radial_gain_table(self, n_theta: int = RADIAL_GAIN_N_THETA, n_delta: int = RADIAL_GAIN_N_DELTA):
+        """Mean radial gain of the exact robot under circular actuation: ``(thetas (n,), gains (n,))``.
+
+        ``gains[i]`` = mean over ``n_delta`` directions delta of ``|bend(q36(theta_i, delta))| / theta_i``,
+        ``q36`` the circular Eq. (36) actuation (kappa = 1), theta in rad; ``gains[0]`` = 1 (the
+        circular model is the exact one's linearisation at straight).  Plain lookups of :meth:`bend`.
+        """
+        thetas = np.linspace(0.0, self.theta_max, n_theta)
+        deltas = np.arange(n_delta) * (2.0 * math.pi / n_delta)
+        gains = np.ones(n_theta)
+        for i, th in enumerate(thetas[1:], start=1):
+            acc = 0.0
+            for d in deltas:
+                q = self.Jq @ np.array([th * math.cos(d), th * math.sin(d)])
+                acc += math.hypot(*self.bend(q.tolist()))
+            gains[i] = acc / (n_delta * th)
+        return thetas, gains
+
 
 @dataclass
 class PlantOptions:
@@ -218,7 +266,12 @@ class TruePlant:
         self.K = len(desc.segments)
         self.circ = desc.build("circular", plant=True)  # geometry (pose), pass-through coupling
         self.kappas = [opts.kappa if opts.kappa is not None else s.plant_calibration.kappa for s in desc.segments]
+        # Eq. (38)'s straight offset o = (kappa - 1) theta_0 - theta_Lc (0 within 0.005 deg for any accepted
+        # Calibration; with a --kappa override theta_Lc follows kappa, o = 0)
+        self.offsets = [0.0 if opts.kappa is not None else s.plant_calibration.straight_offset_rad
+                        for s in desc.segments]
         self.inverses: list[ExactInverse | None] = []
+        self.gains: list[list | None] = []  # per segment: (thetas, mean radial gains) of the exact model
         for k, s in enumerate(desc.segments):
             inv = None
             if opts.model == "exact":
@@ -230,6 +283,7 @@ class TruePlant:
                 except cbr.ParameterError as exc:
                     print(f"plant: segment {k}: exact model unavailable ({exc}); circular model instead", file=log)
             self.inverses.append(inv)
+            self.gains.append(None if inv is None else [a.tolist() for a in inv.radial_gain_table()])
         xy = [seg.secondary_xy_m for seg in self.circ.segments]
         self.pinv = [np.linalg.pinv(np.stack([-np.asarray(x)[:, 0], np.asarray(x)[:, 1]], axis=1)).tolist() for x in xy]
         self.xy = xy
@@ -246,6 +300,7 @@ class TruePlant:
         return q, b, p, R
 
     def bending(self, q):
+        """True bending vectors (flat, 2K, rad) for the applied actuation q (3K, m): module docstring, steps 1-4."""
         b: list[float] = []
         for k in range(self.K):
             own = []
@@ -253,19 +308,38 @@ class TruePlant:
                 pt = 0.0
                 for j in range(k):
                     pt += -(x * b[2 * j] - y * b[2 * j + 1])
-                own.append((q[3 * k + i] - pt) / self.kappas[k])
+                own.append(q[3 * k + i] - pt)
+            P = self.pinv[k]
+            cu = P[0][0] * own[0] + P[0][1] * own[1] + P[0][2] * own[2]  # Eq. (36) bend of the own actuation
+            cv = P[1][0] * own[0] + P[1][1] * own[1] + P[1][2] * own[2]
+            th36 = math.hypot(cu, cv)
+            th = max(0.0, th36 + self.offsets[k]) / self.kappas[k]  # Eq. (38) inverted
+            s = th / th36 if th36 > 0.0 else 0.0
+            u, v = cu * s, cv * s  # the calibrated circular bend (Eq. 39 exactly)
             inv = self.inverses[k]
-            if inv is not None:
-                u, v = inv.bend(own)
-            else:
-                P = self.pinv[k]
-                u = P[0][0] * own[0] + P[0][1] * own[1] + P[0][2] * own[2]
-                v = P[1][0] * own[0] + P[1][1] * own[1] + P[1][2] * own[2]
-                th = math.hypot(u, v)
-                if th > self.max_bend[k]:
-                    u, v = u * self.max_bend[k] / th, v * self.max_bend[k] / th
+            if inv is not None and th > 0.0:
+                ue, ve = inv.bend([o * s for o in own])  # the exact robot under the circular actuation of (u, v)
+                g = _interp(self.gains[k], th)
+                u, v = ue / g, ve / g
+            th = math.hypot(u, v)
+            if th > self.max_bend[k]:
+                u, v = u * self.max_bend[k] / th, v * self.max_bend[k] / th
             b += [u, v]
         return b
+
+
+def _interp(table, x: float) -> float:
+    """Linear interpolation in a (xs ascending, ys) table of plain lists, held at the ends."""
+    xs, ys = table
+    if x <= xs[0]:
+        return ys[0]
+    n = len(xs) - 1
+    if x >= xs[n]:
+        return ys[n]
+    h = xs[1] - xs[0]
+    i = min(n - 1, int((x - xs[0]) / h))
+    f = (x - xs[i]) / h
+    return ys[i] + f * (ys[i + 1] - ys[i])
 
 
 def _exact_segment(desc, k: int):
