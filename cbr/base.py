@@ -58,7 +58,7 @@ PACKAGE_SEARCH_DEPTH = 6
 
 _ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
 #: Bases shipped in ``robots/base``: name -> (URDF file, attach frame).
-SHIPPED_BASES = {"stage4": ("base/stage4.urdf", "cbr_mount")}
+SHIPPED_BASES = {"stage4": ("base/stage4.urdf", "cbr_mount"), "fixed": ("base/fixed.urdf", "cbr_mount")}
 
 
 class BaseModelError(CbrError, ValueError):
@@ -168,6 +168,28 @@ class RigidBase:
         q[qi] = np.clip(q[qi], self.lower_position_limit_v[idx], self.upper_position_limit_v[idx])
         return q
 
+    def home(self) -> np.ndarray:
+        """(nq,) the start configuration of a session: the middle of every bounded joint's range (room to
+        move both ways), Pinocchio's neutral for the others."""
+        q = pin.neutral(self.model)
+        idx = self.q_index_of_v >= 0
+        q[self.q_index_of_v[idx]] = 0.5 * (self.lower_position_limit_v[idx] + self.upper_position_limit_v[idx])
+        return q
+
+    def locked(self, q_base: np.ndarray) -> "RigidBase":
+        """The same base with every joint locked at ``q_base`` (nq,): nq = nv = 0, the attach frame where
+        ``q_base`` puts it (Pinocchio's ``buildReducedModel``).  Visual geometry is reduced too."""
+        q = np.asarray(q_base, dtype=float)
+        if q.shape != (self.nq,) or not np.all(np.isfinite(q)):
+            raise CbrError(f"q_base = {q_base!r}: expected {self.nq} finite base coordinates")
+        joints = list(range(1, self.model.njoints))
+        if self.visual_model is not None:
+            model, (visual, collision) = pin.buildReducedModel(self.model, [self.visual_model, self.collision_model],
+                                                               joints, q)
+        else:
+            model, visual, collision = pin.buildReducedModel(self.model, joints, q), None, None
+        return _from_model(self.urdf_path, self.attach_frame, model, visual, collision, self.transform_attach_from_bds)
+
     def integrate(self, q_base: np.ndarray, v_times_dt: np.ndarray) -> np.ndarray:
         """Configuration reached from ``q_base`` (nq,) by the tangent displacement ``v_times_dt`` (nv,)."""
         if self.euclidean:
@@ -206,15 +228,19 @@ def load_base(urdf_path: str | Path, attach_frame: str, *, package_dirs: Sequenc
     except (ValueError, RuntimeError, OSError) as exc:  # how Pinocchio/urdfdom/coal report parse and mesh errors
         what = "model" if "valid URDF" in str(exc) or not geometry else "model or its geometry"
         raise UrdfLoadError(str(path), str(exc).strip(), what) from exc
-    names = tuple(f.name for f in model.frames)
-    if not isinstance(attach_frame, str) or not model.existFrame(attach_frame):
-        raise AttachFrameError(str(path), str(attach_frame), names)
-    fid = model.getFrameId(attach_frame)
     M = np.eye(4) if transform_attach_from_bds is None else np.array(transform_attach_from_bds, dtype=float)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)) or not np.allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-9) \
             or not np.allclose(M[3], (0.0, 0.0, 0.0, 1.0)):
         raise BaseModelError(f"transform_attach_from_bds = {transform_attach_from_bds!r} is not a rigid transform "
                              "(4x4, orthonormal rotation, last row 0 0 0 1)", str(path))
+    return _from_model(path, attach_frame, model, visual, collision, M)
+
+
+def _from_model(path: Path, attach_frame, model: pin.Model, visual, collision, M: np.ndarray) -> RigidBase:
+    names = tuple(f.name for f in model.frames)
+    if not isinstance(attach_frame, str) or not model.existFrame(attach_frame):
+        raise AttachFrameError(str(path), str(attach_frame), names)
+    fid = model.getFrameId(attach_frame)
     nv = model.nv
     lo = np.full(nv, -math.inf)
     hi = np.full(nv, math.inf)

@@ -46,7 +46,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from .base import RigidBase, load_base, transform_from_position_rpy
+from .base import RigidBase, load_base, shipped_base_urdf, transform_from_position_rpy
 from .errors import ParameterError
 from .multisegment import MultiSegmentRobot
 
@@ -104,10 +104,13 @@ class WholeBodyRobot:
         The URDF and attach frame default to the description's ``[base]``
         ``urdf`` and ``attach_frame``; its pose (``position_mm``, ``rpy_deg``)
         is applied as the mount ``T_attach_bds`` (pose of the BDS in the
-        attach frame).
+        attach frame).  A description without a base URDF gets the shipped
+        fixed base (``robots/base/fixed.urdf``, no joints: world = the mount).
         """
         urdf_path = urdf_path if urdf_path is not None else description.base_urdf
         attach_frame = attach_frame if attach_frame is not None else description.base_attach_frame
+        if urdf_path is None and attach_frame is None:  # no [base] urdf: the shipped fixed base (nq = 0)
+            urdf_path, attach_frame = shipped_base_urdf("fixed")
         if urdf_path is None or attach_frame is None:
             raise ParameterError("base.urdf", urdf_path,
                                  f"a URDF and attach frame, given or in {description.source}'s [base] table")

@@ -87,6 +87,7 @@ class ScriptedDevice:
                  period_s: float = CIRCLE_PERIOD_S, orientation_offset_rad: float = 0.0):
         if pattern not in ("circle", "figure8"):
             raise ConfigError(f"scripted pattern {pattern!r}: expected circle or figure8")
+        robot = getattr(robot, "continuum", robot)  # a WholeBodyRobot's continuum
         self.robot, self.pattern, self.scale = robot, pattern, scale
         self.amp, self.period = amplitude_rad, period_s
         self.K = robot.n_segments

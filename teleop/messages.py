@@ -134,6 +134,7 @@ class PlantState:
     bending_rad: tuple[float, ...]  # 2K
     tip_position_m: tuple[float, float, float]
     tip_quaternion: tuple[float, float, float, float]
+    base_q: tuple[float, ...] = ()  # applied base joints (Pinocchio's q), m or rad
 
 
 @dataclass(frozen=True)
@@ -175,7 +176,7 @@ class InvalidCounter:
 
 _MASTER_BODY = struct.Struct("<q3d4dB7x")
 _CMD_BODY = struct.Struct("<QqBxxxI3d4d")
-_STATE_BODY = struct.Struct("<QHxxxxxx3d4d")
+_STATE_BODY = struct.Struct("<QHHxxxx3d4d")
 _TRACKER_BODY = struct.Struct("<q3d4d")
 
 
@@ -301,19 +302,20 @@ _STATE_STRUCTS: dict[int, struct.Struct] = {}
 
 
 def encode_state(seq: int, t_send_ns: int, command_seq: int, q_m: Sequence[float], bending_rad: Sequence[float],
-                 tip_position_m, tip_quaternion) -> bytes:
+                 tip_position_m, tip_quaternion, base_q: Sequence[float] = ()) -> bytes:
     q = tuple(float(v) for v in q_m)
     b = tuple(float(v) for v in bending_rad)
+    qb = tuple(float(v) for v in base_q)
     K = len(b) // 2
     if len(q) != 3 * K or len(b) != 2 * K or K < 1:
         raise DecodeError("size", f"q has {len(q)} and bending {len(b)} values; expected 3K and 2K, K >= 1")
-    vals = q + b
+    vals = q + b + qb
     st = _STATE_STRUCTS.get(len(vals))
     if st is None:
         st = _STATE_STRUCTS[len(vals)] = struct.Struct(HEADER.format + _STATE_BODY.format[1:] + f"{len(vals)}d")
     x, y, z = tip_position_m
-    return st.pack(SCHEMA_VERSION, MessageKind.STATE, len(vals), seq, t_send_ns, command_seq, K, float(x), float(y),
-                   float(z), *_normalise(tip_quaternion), *vals)
+    return st.pack(SCHEMA_VERSION, MessageKind.STATE, len(vals), seq, t_send_ns, command_seq, K, len(qb), float(x),
+                   float(y), float(z), *_normalise(tip_quaternion), *vals)
 
 
 def decode_state(payload: bytes) -> PlantState:
@@ -322,16 +324,16 @@ def decode_state(payload: bytes) -> PlantState:
     if h.count > MAX_COUNT:
         raise DecodeError("size", f"count {h.count} beyond {MAX_COUNT}")
     _check_size(payload, HEADER.size + _STATE_BODY.size + 8 * h.count)
-    cseq, K, x, y, z, qw, qx, qy, qz = _STATE_BODY.unpack_from(payload, HEADER.size)
-    if K < 1 or h.count != 5 * K:
-        raise DecodeError("size", f"count {h.count} for {K} segments, expected 5K")
+    cseq, K, nb, x, y, z, qw, qx, qy, qz = _STATE_BODY.unpack_from(payload, HEADER.size)
+    if K < 1 or h.count != 5 * K + nb:
+        raise DecodeError("size", f"count {h.count} for {K} segments and {nb} base joints, expected 5K + {nb}")
     vals = struct.unpack_from(f"<{h.count}d", payload, HEADER.size + _STATE_BODY.size)
     p, qt = (x, y, z), (qw, qx, qy, qz)
     _finite(p + qt + vals, "plant state")
     _range(p, MAX_ABS_POSITION_M, "tip position (m)")
     _range(vals, MAX_ABS_JOINT, "plant q/bending")
     _unit(qt, "tip quaternion")
-    return PlantState(h.seq, h.t_send_ns, cseq, K, vals[:3 * K], vals[3 * K:], p, qt)
+    return PlantState(h.seq, h.t_send_ns, cseq, K, vals[:3 * K], vals[3 * K:5 * K], p, qt, vals[5 * K:])
 
 
 # ------------------------------------------------------------------ tracker

@@ -80,17 +80,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 import cbr
 from cbr.circular import STANDARD_ANGULAR_POSITIONS_RAD
 from cbr.errors import ConvergenceError
+from cbr.wholebody import WholeBodyRobot
 
 from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
 from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import DecodeError
-from .geometry import quat_from_matrix, matrix_from_rotvec, matmul3
-from .transport import INBOX_CAPACITY, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
+from .geometry import matmul3, matrix_from_rotvec, matvec3, quat_from_matrix
+from .transport import INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
 
 __all__ = ["ExactInverse", "TruePlant", "PlantOptions", "run_plant", "add_plant_args", "options_from_args",
            "ACTUATOR_RATE_M_S", "TRACKER_RATE_HZ"]
@@ -290,14 +292,48 @@ class TruePlant:
         self.max_bend = [s.limits.max_bending_rad for s in desc.segments]
         self.q = [0.0] * (3 * self.K)
         self.rate = opts.actuator_rate_m_s
+        # the rigid base (the description's URDF, or the fixed base): joints start at home and follow the
+        # base commands at their URDF velocity limits; the tip pose is in the world (the URDF's root)
+        self.whole = WholeBodyRobot.from_description(desc, model="circular", plant=True, geometry=False)
+        base = self.whole.base
+        self.nb = base.nq
+        self.base_euclidean = base.euclidean
+        self.q_base = [float(x) for x in base.home()]
+        self.base_vmax = [float(v) for v in base.velocity_limit]
+        self._R_mount = base.transform_attach_from_bds[:3, :3].tolist()
+        self._p_mount = base.transform_attach_from_bds[:3, 3].tolist()
 
-    def step(self, q_cmd, dt: float):
+    def step(self, q_cmd, dt: float, base_cmd=None):
+        """Apply the actuation command ``q_cmd`` (3K,) m and the base command ``base_cmd`` (nq,) (None: hold)
+        for ``dt`` s under the rate limits; returns ``(q, b, p_world, R_world)``."""
         lim = self.rate * dt
         q = [qa + max(-lim, min(lim, qc - qa)) for qa, qc in zip(self.q, q_cmd)]
         self.q = q
+        if base_cmd is not None and self.nb:
+            if self.base_euclidean:
+                self.q_base = [x + max(-v * dt, min(v * dt, c - x)) for x, c, v in zip(self.q_base, base_cmd, self.base_vmax)]
+            else:
+                self.q_base = [float(c) for c in base_cmd]
         b = self.bending(q)
         p, R, _ = self.circ.tip_pose_and_jacobian_fast([(b[2 * k], b[2 * k + 1]) for k in range(self.K)])
-        return q, b, p, R
+        return (q, b) + self.to_world(p, R)
+
+    def transform_world_from_bds(self):
+        """``(p (3,), R 3x3)`` of the BDS in the world at the applied base joints, plain lists."""
+        w = self.whole
+        pin.forwardKinematics(w.model, w.data, np.asarray(self.q_base, dtype=float))
+        oMf = pin.updateFramePlacement(w.model, w.data, w.base.attach_frame_id)
+        Ra, pa = oMf.rotation.tolist(), oMf.translation.tolist()
+        Rm, pm = self._R_mount, self._p_mount
+        R = matmul3(Ra, Rm)
+        d = matvec3(Ra, pm)
+        return [pa[0] + d[0], pa[1] + d[1], pa[2] + d[2]], R
+
+    def to_world(self, p_bds, R_bds):
+        """A pose in the BDS -> the world, at the applied base joints."""
+        pb, Rb = self.transform_world_from_bds()
+        d = matvec3(Rb, p_bds)
+        return (pb[0] + d[0], pb[1] + d[1], pb[2] + d[2]), matmul3(Rb, R_bds)
 
     def bending(self, q):
         """True bending vectors (flat, 2K, rad) for the applied actuation q (3K, m): module docstring, steps 1-4."""
@@ -373,6 +409,8 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
     # the commands wait in a ring drained at each tick (every one decoded and checked; the newest valid
     # one applies): no thread wake-up per command
     inbox = node.inbox(TOPIC_Q_CMD, INBOX_CAPACITY)
+    base_inbox = node.inbox(TOPIC_BASE_CMD, INBOX_CAPACITY)
+    base_cmd = None
     loop_thread_setup(realtime=False)
     loop = RateLoop(int(round(1e9 / o.rate_hz)), spin_margin_ns=0)  # its timing is stamped, not critical
     dt = 1.0 / o.rate_hz
@@ -389,11 +427,23 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
                 c = take(payload)
                 if c is not None:
                     cmd = c
+            for payload in base_inbox.drain():
+                try:
+                    bc = msg.decode_command(payload)
+                except DecodeError as e:
+                    invalid.add(e)
+                    continue
+                if len(bc.values) != plant.nb:
+                    if bc.values or plant.nb == 0:  # an empty command from a base-less controller: nothing to apply
+                        invalid.add(DecodeError("size", f"{len(bc.values)} base joints, expected {plant.nb}"))
+                    continue
+                base_cmd = bc.values
             c = cmd
             q_cmd = c.values if c is not None else plant.q
-            q, b, p, R = plant.step(q_cmd, dt)
+            q, b, p, R = plant.step(q_cmd, dt, base_cmd)
             quat = quat_from_matrix(R)
-            node.publish(TOPIC_STATE, msg.encode_state(seq_s, time.monotonic_ns(), c.seq if c else 0, q, b, p, quat))
+            node.publish(TOPIC_STATE, msg.encode_state(seq_s, time.monotonic_ns(), c.seq if c else 0, q, b, p, quat,
+                                                       plant.q_base))
             seq_s += 1
             if now >= next_tracker:
                 next_tracker = now + tracker_period_ns if next_tracker == 0 else next_tracker + tracker_period_ns

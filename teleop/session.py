@@ -66,15 +66,41 @@ class SessionOptions:
     extra_plant_args: list = field(default_factory=list)
 
 
-def _tilt(R) -> float:
-    return math.acos(max(-1.0, min(1.0, R[2][2])))
+def _tilt(R, z_bds) -> float:
+    """Bending angle (rad) of a tip orientation ``R`` (world): the angle of its z axis from the BDS's ``z_bds``."""
+    c = R[0][2] * z_bds[0] + R[1][2] * z_bds[1] + R[2][2] * z_bds[2]
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+class _BdsAxis:
+    """The BDS's z axis in the world at the plant's applied base joints (a fixed base: constant)."""
+
+    def __init__(self, desc):
+        from cbr.wholebody import WholeBodyRobot
+        self.whole = WholeBodyRobot.from_description(desc, geometry=False)
+        self._fixed = self.whole.nq_base == 0
+        self._z = self._compute(np.zeros(self.whole.nq_base)) if self._fixed else None
+
+    def _compute(self, q_base) -> tuple[float, float, float]:
+        T = self.whole.forward_kinematics(q_base, np.zeros((self.whole.n_segments, 2))).transform_world_from_bds
+        return tuple(T[:3, 2].tolist())
+
+    def z(self, base_q) -> tuple[float, float, float]:
+        if self._fixed:
+            return self._z
+        import pinocchio as pin
+        w = self.whole
+        pin.forwardKinematics(w.model, w.data, np.asarray(base_q, dtype=float))
+        R = pin.updateFramePlacement(w.model, w.data, w.base.attach_frame_id).rotation @ w.base.transform_attach_from_bds[:3, :3]
+        return tuple(R[:, 2].tolist())
 
 
 class Monitor:
     """Subscribes to every topic of the robot and accumulates what the summary needs."""
 
-    def __init__(self, node: Node):
+    def __init__(self, node: Node, desc):
         self.node = node
+        self.bds = _BdsAxis(desc)
         self.lock = threading.Lock()
         self.invalid = msg.InvalidCounter()
         self.received: dict[str, int] = {t: 0 for t in TOPICS}
@@ -131,7 +157,9 @@ class Monitor:
                         R = matrix_from_quat(s.tip_quaternion)
                         self.err_p.append(math.dist(tp, s.tip_position_m))
                         self.err_a.append(rotation_angle(matmul3(tR, transpose3(R))))
-                        self.err_bend.append(abs(_tilt(tR) - _tilt(R)))
+                        z = self.bds.z(s.base_q) if len(s.base_q) == self.bds.whole.nq_base else self.bds.z(
+                            self.bds.whole.base.home())
+                        self.err_bend.append(abs(_tilt(tR, z) - _tilt(R, z)))
                 elif topic == TOPIC_TRACKER:
                     m = msg.decode_tracker(payload)
                     self._seq(topic, m.seq)
@@ -199,7 +227,7 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
     cfg = make_config([loopback_endpoint(ports["monitor"])],
                       [loopback_endpoint(ports[n]) for n in names if n != "monitor"])
     node = Node(open_session(cfg), prefix, "monitor")
-    mon = Monitor(node)
+    mon = Monitor(node, desc)
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")

@@ -21,13 +21,23 @@ State machine (``State``)::
   plant's state once it has been seen (``plant_watchdog_s``).
 * **limits** on every command: bending-vector velocity and acceleration
   (per segment, norm), bending angle, actuation strokes (q is linear in b, so
-  the step is scaled back exactly), and a final finiteness check: a
+  the step is scaled back exactly); base joints: velocity (URDF), acceleration
+  (``max_joint_accel``) and position limits; and a final finiteness check: a
   non-finite command is never published (the last command is held).
 
-The IK is :class:`Follower`: one damped-least-squares step per tick on the
-spatial Jacobian of :meth:`cbr.multisegment.MultiSegmentRobot.tip_pose_and_jacobian_fast`
-(``step(b, target_p, target_R, dt)``), a stand-in for ``cbr.ik`` (issue 5).
-No base joints yet: the base command is empty.
+The IK is :class:`cbr.ik.DifferentialIK` on the whole robot
+(:class:`cbr.wholebody.WholeBodyRobot`: the description's rigid base, or the
+shipped fixed base, carrying the calibrated circular model): one step per
+tick toward the target pose in the **world** frame (the base URDF's root),
+position first (orientation rows weighted by ``ROTATION_WEIGHT_M_PER_RAD``),
+base motion ``BASE_WEIGHT`` times costlier than continuum motion.  A typed IK
+error (:class:`cbr.CbrError`) holds the last command (flag ``ik``, reported
+in the status).  ``--lock-base`` locks the base at its home
+(:meth:`cbr.base.RigidBase.home`, the middle of every joint range).  The
+registration ``R_reg`` maps device axes to the world: by default the device
+frame is the robot's BDS at home (turned by ``registration_rpy_rad``).
+Commands: ``q`` every tick, base joints every tick (a base without joints:
+an empty command at 100 Hz).
 
 Latency: master samples arrive at 500 Hz, ticks run at 1 kHz.  A sample
 waiting for the next tick would add up to 1 ms, so the loop **phase-locks**
@@ -59,7 +69,8 @@ from enum import IntEnum
 import numpy as np
 
 import cbr
-from cbr.multisegment import MultiSegmentRobot
+from cbr.ik import LIMIT_MARGIN, DifferentialIK
+from cbr.wholebody import WholeBodyRobot
 
 from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
@@ -73,7 +84,6 @@ __all__ = [
     "State",
     "Flags",
     "SlaveOptions",
-    "Follower",
     "SlaveController",
     "TickOutput",
     "run_slave",
@@ -89,11 +99,16 @@ MOTION_SCALE = 0.2
 #: Bending-vector rate and acceleration limits per segment (rad/s, rad/s^2).
 MAX_BENDING_RATE = 2.0
 MAX_BENDING_ACCEL = 40.0
+#: Base joint acceleration limit (m/s^2 or rad/s^2, every joint); velocity limits are the URDF's.
+MAX_JOINT_ACCEL = 2.0
+#: Cost of base motion relative to continuum motion in the IK (cbr.ik.DifferentialIK base_weight): the
+#: continuum does what it can, the base the rest (1 mm of base motion costs as much as ~0.1 rad of bend).
+BASE_WEIGHT = 1e4
 #: DLS damping (rad of bend per m ... dimensionless after weighting) and the weight of orientation rows (m/rad).
 DLS_DAMPING = 1e-3
 ROTATION_WEIGHT_M_PER_RAD = 0.002
 STATUS_PERIOD_TICKS = 50  # 20 Hz
-BASE_PERIOD_TICKS = 10  # empty base command at 100 Hz
+BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
 PHASE_TARGET_NS = 80_000
 PHASE_GAIN = 0.1
 PHASE_MAX_SLEW_NS = 10_000
@@ -121,6 +136,8 @@ class Flags(IntEnum):
     NON_FINITE = 16
     WATCHDOG = 32
     PLANT_LOST = 64
+    JOINT = 128
+    IK = 256
 
 
 _FLAG_NAMES = tuple((int(f), f.name.lower()) for f in Flags)
@@ -137,6 +154,9 @@ class SlaveOptions:
     plant_watchdog_s: float = PLANT_WATCHDOG_S
     max_rate: float = MAX_BENDING_RATE
     max_accel: float = MAX_BENDING_ACCEL
+    max_joint_accel: float = MAX_JOINT_ACCEL
+    base_weight: float = BASE_WEIGHT
+    lock_base: bool = False
     registration_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     phase_lock: bool = True
     master_hold: bool = True
@@ -150,89 +170,6 @@ def _rpy_matrix(r: float, p: float, y: float):
             (-sp, cp * sr, cp * cr))
 
 
-class Follower:
-    """One damped-least-squares IK step per tick: ``b_new = b + (J^T W J + l^2 I)^-1 J^T W e``.
-
-    ``e = (p_t - p, w R-log(R_t R^T))`` in the robot base frame, ``W`` weights
-    the orientation rows by ``rotation_weight_m_per_rad^2`` (a 2K-DoF robot
-    with 2K < 6 follows position first).  Replaceable by ``cbr.ik``.
-    """
-
-    def __init__(self, robot: MultiSegmentRobot, damping: float = DLS_DAMPING,
-                 rotation_weight_m_per_rad: float = ROTATION_WEIGHT_M_PER_RAD):
-        self.robot = robot
-        self.n = 2 * robot.n_segments
-        self.damping = damping
-        self.w = rotation_weight_m_per_rad
-        self._reg = (damping * 1e-2) ** 2  # damping in m of tip motion per rad (scaled by a 10 mm lever)
-
-    def pose(self, b):
-        p, R, _ = self.robot.tip_pose_and_jacobian_fast(_pairs(b))
-        return p, R
-
-    def step(self, b, target_p, target_R, dt: float):
-        """Desired bending vectors (flat list, 2K) one DLS step toward the target pose; ``dt`` unused (rate
-        limits are applied by the controller).
-
-        Plain floats (a 2K x 2K normal equation, K <= a few segments): numpy's per-call overhead and
-        its cold code paths (the loop sleeps between ticks) cost more than the arithmetic."""
-        p, R, J = self.robot.tip_pose_and_jacobian_fast(_pairs(b))
-        w = self.w
-        r = rotvec_from_matrix(matmul3(target_R, transpose3(R)))
-        e = (target_p[0] - p[0], target_p[1] - p[1], target_p[2] - p[2], w * r[0], w * r[1], w * r[2])
-        w2 = w * w
-        J0, J1, J2, J3, J4, J5 = J
-        n = self.n
-        A = [[0.0] * n for _ in range(n)]
-        g = [0.0] * n
-        for i in range(n):
-            a0, a1, a2, a3, a4, a5 = J0[i], J1[i], J2[i], J3[i], J4[i], J5[i]
-            Ai = A[i]
-            for j in range(i, n):
-                Ai[j] = a0 * J0[j] + a1 * J1[j] + a2 * J2[j] + w2 * (a3 * J3[j] + a4 * J4[j] + a5 * J5[j])
-            Ai[i] += self._reg
-            g[i] = a0 * e[0] + a1 * e[1] + a2 * e[2] + w * (a3 * e[3] + a4 * e[4] + a5 * e[5])
-        db = _solve_spd_upper(A, g)
-        return [bi + dbi for bi, dbi in zip(b, db)]
-
-
-def _solve_spd_upper(A, g):
-    """Solve ``A x = g`` for a small symmetric positive definite A given by its upper triangle
-    (Cholesky, plain floats; ``A`` is overwritten).  A non-positive pivot gives NaN (caught downstream:
-    a non-finite step is never commanded)."""
-    n = len(g)
-    for i in range(n):  # A = U^T U, U upper, in place
-        Ai = A[i]
-        d = Ai[i]
-        for k in range(i):
-            d -= A[k][i] * A[k][i]
-        d = math.sqrt(d) if d > 0.0 else math.nan
-        Ai[i] = d
-        for j in range(i + 1, n):
-            v = Ai[j]
-            for k in range(i):
-                v -= A[k][i] * A[k][j]
-            Ai[j] = v / d
-    y = [0.0] * n
-    for i in range(n):  # U^T y = g
-        v = g[i]
-        for k in range(i):
-            v -= A[k][i] * y[k]
-        y[i] = v / A[i][i]
-    x = [0.0] * n
-    for i in range(n - 1, -1, -1):  # U x = y
-        v = y[i]
-        Ai = A[i]
-        for k in range(i + 1, n):
-            v -= Ai[k] * x[k]
-        x[i] = v / Ai[i]
-    return x
-
-
-def _pairs(b):
-    return [(b[2 * k], b[2 * k + 1]) for k in range(len(b) // 2)]
-
-
 @dataclass
 class TickOutput:
     q_m: list
@@ -242,6 +179,7 @@ class TickOutput:
     target_p: tuple
     target_quat: tuple
     moved: bool
+    base_q: list = field(default_factory=list)
 
 
 @dataclass
@@ -255,34 +193,64 @@ class Counters:
 
 
 class SlaveController:
-    """The teleoperation logic, without transport (unit-testable): call :meth:`tick` at the loop rate."""
+    """The teleoperation logic, without transport (unit-testable): call :meth:`tick` at the loop rate.
 
-    def __init__(self, robot: MultiSegmentRobot, opts: SlaveOptions):
+    ``robot`` is the controller's whole robot (:class:`cbr.wholebody.WholeBodyRobot`: the rigid base and
+    the calibrated circular model); its IK is :class:`cbr.ik.DifferentialIK` (one step per tick, every
+    limit inside), after which the controller applies its own rate, acceleration and position limits
+    (the published command obeys them whatever the IK returned).
+    """
+
+    def __init__(self, robot: WholeBodyRobot, opts: SlaveOptions):
+        if not isinstance(robot, WholeBodyRobot):
+            raise cbr.ParameterError("robot", robot, "a cbr.wholebody.WholeBodyRobot (build_controller_robot)")
         self.robot, self.opts = robot, opts
-        self.follower = Follower(robot)
-        self.K = robot.n_segments
-        self.C = robot.coupling_matrix()
-        self.q_lo = np.concatenate([[-lim.pull_stroke_m] * 3 for lim in robot.limits])
-        self.q_hi = np.concatenate([[lim.push_stroke_m] * 3 for lim in robot.limits])
-        self.max_bend = [lim.max_bending_rad for lim in robot.limits]
-        self._C_rows = self.C.tolist()
-        self._q_lo, self._q_hi = self.q_lo.tolist(), self.q_hi.tolist()
         self.dt = 1.0 / opts.rate_hz
+        self.ik = DifferentialIK(robot, orientation_weight=ROTATION_WEIGHT_M_PER_RAD, base_weight=opts.base_weight,
+                                 damping=DLS_DAMPING, max_bending_rate_rad_s=opts.max_rate, dt=self.dt)
+        cont = robot.continuum
+        self.K = cont.n_segments
+        self.C = cont.coupling_matrix()
+        self.q_lo = np.concatenate([[-lim.pull_stroke_m] * 3 for lim in cont.limits])
+        self.q_hi = np.concatenate([[lim.push_stroke_m] * 3 for lim in cont.limits])
+        # clamped this far inside (cbr.ik.LIMIT_MARGIN, as the IK does) so rounding never crosses a limit
+        self.max_bend = [lim.max_bending_rad - LIMIT_MARGIN for lim in cont.limits]
+        self._C_rows = self.C.tolist()
+        self._q_lo, self._q_hi = (self.q_lo + LIMIT_MARGIN).tolist(), (self.q_hi - LIMIT_MARGIN).tolist()
+        base = robot.base
+        self.nb = robot.nq_base
+        self._base_euclidean = base.euclidean
+        self._qb_lo = [-math.inf] * self.nb
+        self._qb_hi = [math.inf] * self.nb
+        for iv, iq in enumerate(base.q_index_of_v):
+            if iq >= 0:
+                self._qb_lo[iq], self._qb_hi[iq] = float(base.lower_position_limit_v[iv]), float(base.upper_position_limit_v[iv])
+        self._vb_max = [float(v) for v in self.ik.max_joint_velocity] if self._base_euclidean else []
+        self.q_base = [float(x) for x in base.home()]
+        self.vb = [0.0] * robot.nv_base
         self.b = [0.0] * (2 * self.K)
         self.v = [0.0] * (2 * self.K)
         self.q = [0.0] * (3 * self.K)
         self.state = State.IDLE
         self.fault = ""
+        self.ik_error = ""
         self.counters = Counters()
-        self.R_reg = _rpy_matrix(*opts.registration_rpy_rad)
+        # registration robot <- device: the device frame is the robot's BDS at home, turned by the user's rpy
+        R_bds = robot.forward_kinematics(np.array(self.q_base), np.zeros((self.K, 2))).transform_world_from_bds[:3, :3]
+        self.R_reg = matmul3(R_bds.tolist(), _rpy_matrix(*opts.registration_rpy_rad))
         self._reg = None  # (p_dev0, p_tip0, R_off)
-        p, R = self.follower.pose(self.b)
+        p, R = self._tip()
         self.target_p, self.target_R = p, R
         self.plant_seen = False
 
     # -- helpers
+    def pose(self, q_base, b):
+        """World tip pose ``(p (3,) m, R 3x3)`` as plain lists, at base joints ``q_base`` and bending ``b`` (flat 2K)."""
+        T, _ = self.robot.tip_pose_and_jacobian(np.asarray(q_base, dtype=float), np.asarray(b, dtype=float))
+        return T[:3, 3].tolist(), T[:3, :3].tolist()
+
     def _tip(self):
-        return self.follower.pose(self.b)
+        return self.pose(self.q_base, self.b)
 
     def _register(self, s: msg.MasterSample) -> None:
         p_tip, R_tip = self._tip()
@@ -306,6 +274,7 @@ class SlaveController:
     def _hold(self, state: State, fault: str = "") -> None:
         self.state, self.fault = state, fault
         self.v = [0.0] * (2 * self.K)
+        self.vb = [0.0] * len(self.vb)
 
     # -- the tick
     def tick(self, now_ns: int, sample: msg.MasterSample | None, sample_rx_ns: int,
@@ -347,22 +316,37 @@ class SlaveController:
         moved = False
         if self.state == State.FOLLOWING:
             self.target_p, self.target_R = self._target(sample)
-            b_des = self.follower.step(self.b, self.target_p, self.target_R, self.dt)
+            T = np.eye(4)
+            T[:3, :3] = self.target_R
+            T[:3, 3] = self.target_p
+            try:
+                step = self.ik.step(np.array(self.q_base), np.array(self.b), T)
+                qb_des, b_des = step.q_base.tolist(), step.b.ravel().tolist()
+                self.ik_error = ""
+            except cbr.CbrError as exc:  # a typed IK failure: hold the last safe command, count and report it
+                qb_des, b_des = self.q_base, [math.nan] * (2 * self.K)
+                self.ik_error = str(exc)
+                flags |= Flags.IK
             b_new, v_new, f, q_new = self._limit(b_des)
-            flags |= f
-            if all(math.isfinite(x) for x in q_new) and all(math.isfinite(x) for x in b_new):
+            qb_new, vb_new, fb = self._limit_base(qb_des)
+            flags |= f | fb
+            if all(math.isfinite(x) for x in q_new) and all(math.isfinite(x) for x in b_new) \
+                    and all(math.isfinite(x) for x in qb_new):
                 self.b, self.v, self.q = b_new, v_new, q_new
+                self.q_base, self.vb = qb_new, vb_new
                 moved = True
             else:
                 flags |= Flags.NON_FINITE
                 self.counters.non_finite_commands += 1
                 self.v = [0.0] * (2 * self.K)
+                self.vb = [0.0] * len(self.vb)
         if flags:
             hits = self.counters.limit_hits
             for bit, name in _FLAG_NAMES:
                 if flags & bit:
                     hits[name] += 1
-        return TickOutput(self.q, self.b, self.state, flags, self.target_p, quat_from_matrix(self.target_R), moved)
+        return TickOutput(self.q, self.b, self.state, flags, self.target_p, quat_from_matrix(self.target_R), moved,
+                          self.q_base)
 
     def _limit(self, b_des):
         """Velocity, acceleration, bending and stroke limits; returns (b, v, flags, q = C b)."""
@@ -406,6 +390,45 @@ class SlaveController:
         v_new = [(b1 - b0) / dt for b0, b1 in zip(self.b, b_new)]
         return b_new, v_new, flags, q_new
 
+    def _limit_base(self, qb_des):
+        """Base joints: velocity (URDF) and acceleration (``max_joint_accel``) limits per joint, then the
+        position limits; returns (q_base, v_base, flags).  A non-Euclidean base (continuous, floating
+        joints) takes the IK's step as it is (the IK already enforces its velocity limits)."""
+        if not self._base_euclidean:
+            return list(qb_des), [0.0] * len(self.vb), 0
+        o, dt = self.opts, self.dt
+        flags = 0
+        qb_new, vb_new = [], []
+        for i, (x0, xd) in enumerate(zip(self.q_base, qb_des)):
+            v = (xd - x0) / dt
+            vmax = self._vb_max[i]
+            if v > vmax or v < -vmax:
+                v = vmax if v > 0 else -vmax
+                flags |= Flags.VELOCITY
+            a = (v - self.vb[i]) / dt
+            if a > o.max_joint_accel or a < -o.max_joint_accel:
+                v = self.vb[i] + (o.max_joint_accel if a > 0 else -o.max_joint_accel) * dt
+                flags |= Flags.ACCELERATION
+            # brake before a position limit: the fastest v = n a dt + r (0 <= r < a dt) from which slowing
+            # by a dt per tick (v, v - a dt, ..., r, 0) stops within the room d, so the limit is reached
+            # without exceeding the acceleration limit
+            room = (self._qb_hi[i] - x0) if v > 0 else (x0 - self._qb_lo[i])
+            if room < math.inf:
+                adt = o.max_joint_accel * dt
+                d = max(room, 0.0)
+                n = math.floor(math.sqrt(0.25 + 2.0 * d / (adt * dt)) - 0.5)
+                v_brake = n * adt + max(0.0, d / ((n + 1) * dt) - 0.5 * n * adt)
+                if abs(v) > v_brake:
+                    v = math.copysign(v_brake, v)
+                    flags |= Flags.JOINT
+            x = x0 + v * dt
+            if x < self._qb_lo[i] or x > self._qb_hi[i]:
+                x = min(max(x, self._qb_lo[i]), self._qb_hi[i])
+                flags |= Flags.JOINT
+            qb_new.append(x)
+            vb_new.append((x - x0) / dt)
+        return qb_new, vb_new, flags
+
     def _q_of(self, b):
         """``q = C b`` in plain floats."""
         out = []
@@ -418,18 +441,26 @@ class SlaveController:
 
     def status_body(self) -> dict:
         c = self.counters
-        return {"fault": self.fault, "bending_rad": list(self.b), "q_m": list(self.q),
+        return {"fault": self.fault, "bending_rad": list(self.b), "q_m": list(self.q), "base_q": list(self.q_base),
+                "ik_error": self.ik_error,
                 "counters": {"watchdog_trips": c.watchdog_trips, "plant_lost": c.plant_lost,
                              "alignments": c.alignments, "clutches": c.clutches,
                              "non_finite_commands": c.non_finite_commands, "limit_hits": dict(c.limit_hits)}}
 
 
-def build_controller_robot(robot_file: str, uncalibrated: bool) -> tuple[cbr.robot.RobotDescription, MultiSegmentRobot]:
+def build_controller_robot(robot_file: str, uncalibrated: bool, lock_base: bool = False
+                           ) -> tuple[cbr.robot.RobotDescription, WholeBodyRobot]:
+    """The controller's robot: the description (with kappa = 1, theta_Lc = 0 when ``uncalibrated``) and its
+    whole robot on the calibrated circular model; ``lock_base`` locks the base at its home configuration
+    (the continuum alone follows; base commands stay at home)."""
     desc = cbr.load_robot(robot_file)
     if uncalibrated:
         from dataclasses import replace
         desc = replace(desc, segments=tuple(replace(s, calibration=cbr.Calibration()) for s in desc.segments))
-    return desc, desc.build("circular")
+    robot = WholeBodyRobot.from_description(desc, geometry=False)
+    if lock_base and robot.nq_base:
+        robot = WholeBodyRobot(robot.base.locked(robot.base.home()), robot.continuum)
+    return desc, robot
 
 
 class _Latest:
@@ -444,7 +475,7 @@ class _Latest:
 
 def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) -> dict:
     """Run the slave node until ``stop`` (or ``opts.seconds``); returns the final status body."""
-    desc, robot = build_controller_robot(opts.robot_file, opts.uncalibrated)
+    desc, robot = build_controller_robot(opts.robot_file, opts.uncalibrated, opts.lock_base)
     prefix = prefix or key_prefix(desc.name)
     ctl = SlaveController(robot, opts)
     node = Node(open_session(config), prefix, "slave")
@@ -539,9 +570,10 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             seq["q"] += 1
             loop.done()
             take_states(now)
-            if loop.ticks % BASE_PERIOD_TICKS == 0:
+            if ctl.nb or loop.ticks % BASE_PERIOD_TICKS == 0:
                 node.publish(TOPIC_BASE_CMD, msg.encode_command(seq["base"], time.monotonic_ns(), mseq, mt,
-                                                                int(out.state), 0, out.target_p, out.target_quat, ()))
+                                                                int(out.state), out.flags, out.target_p,
+                                                                out.target_quat, out.base_q))
                 seq["base"] += 1
             if loop.ticks % STATUS_PERIOD_TICKS == 0:
                 node.publish(TOPIC_STATUS, _status(ctl, loop, invalid, node, seq["status"], final=False))
@@ -574,6 +606,9 @@ def add_slave_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--uncalibrated", action="store_true", help="controller with kappa = 1, theta_Lc = 0 (Eq. 36)")
     p.add_argument("--rate-hz", type=float, default=SLAVE_RATE_HZ)
     p.add_argument("--scale", type=float, default=MOTION_SCALE, help="motion scaling master -> robot")
+    p.add_argument("--lock-base", action="store_true", help="hold the rigid base at home; the continuum alone follows")
+    p.add_argument("--base-weight", type=float, default=BASE_WEIGHT,
+                   help="IK cost of base motion relative to continuum motion (> 0)")
     p.add_argument("--align-tol-deg", type=float, default=math.degrees(ALIGN_TOL_RAD))
     p.add_argument("--watchdog-ms", type=float, default=WATCHDOG_S * 1e3)
     p.add_argument("--registration-rpy-deg", default="0,0,0", help="R_reg (robot <- device) as roll,pitch,yaw")
@@ -595,9 +630,12 @@ def options_from_args(a: argparse.Namespace) -> SlaveOptions:
         raise ConfigError(f"--rate-hz {a.rate_hz}: expected 0 < rate <= 10000")
     if not (0 < a.scale <= 10):
         raise ConfigError(f"--scale {a.scale}: expected 0 < scale <= 10")
+    if not (0 < a.base_weight <= 1e12):
+        raise ConfigError(f"--base-weight {a.base_weight}: expected 0 < weight <= 1e12")
     if not (0 < a.watchdog_ms <= 10_000):
         raise ConfigError(f"--watchdog-ms {a.watchdog_ms}: expected 0 < t <= 10000")
     return SlaveOptions(robot_file=a.robot, uncalibrated=a.uncalibrated, rate_hz=a.rate_hz, scale=a.scale,
                         align_tol_rad=math.radians(a.align_tol_deg), watchdog_s=a.watchdog_ms * 1e-3,
                         registration_rpy_rad=rpy, phase_lock=not a.no_phase_lock,
-                        master_hold=not a.no_master_hold, seconds=a.seconds)
+                        master_hold=not a.no_master_hold, seconds=a.seconds, base_weight=a.base_weight,
+                        lock_base=a.lock_base)

@@ -289,3 +289,37 @@ def test_robot_description_base_errors_name_the_field(tmp_path):
     with pytest.raises(RobotFileError) as info:
         cbr.load_robot(bad)
     assert any(p.path == "base.attach_frame" for p in info.value.problems)
+
+
+def test_home_is_the_middle_of_every_joint_range():
+    base = stage_robot().base
+    q = base.home()
+    lo, hi = base.lower_position_limit_v, base.upper_position_limit_v
+    assert np.allclose(q, 0.5 * (lo + hi)) and not base.position_limit_violations(q)
+
+
+def test_locked_base_keeps_the_attach_frame_where_the_joints_put_it():
+    robot = stage_robot(geometry=True)
+    rng = np.random.default_rng(SEED)
+    lo, hi = robot.base.lower_position_limit_v, robot.base.upper_position_limit_v
+    q = rng.uniform(lo, hi)
+    locked = WholeBodyRobot(robot.base.locked(q), robot.continuum)
+    assert locked.nq_base == 0 and locked.nv == 2 * robot.n_segments
+    b = rng.uniform(-0.3, 0.3, size=(robot.n_segments, 2))
+    T_free, J_free = (a.copy() for a in robot.tip_pose_and_jacobian(q, b))
+    T_lock, J_lock = locked.tip_pose_and_jacobian(np.zeros(0), b)
+    assert np.allclose(T_lock, T_free, atol=FK_TOL)
+    assert np.allclose(J_lock, J_free[:, robot.nv_base:], atol=FK_TOL)  # the continuum's columns only
+    assert locked.base.visual_model.ngeoms == robot.base.visual_model.ngeoms  # still drawable
+    with pytest.raises(CbrError, match="q_base"):
+        robot.base.locked(np.zeros(2))
+
+
+def test_description_without_a_base_gets_the_fixed_base():
+    from dataclasses import replace
+    desc = replace(cbr.load_robot(ROOT / "robots" / "xu_simaan_7p5mm.toml"), base_urdf=None, base_attach_frame=None)
+    robot = WholeBodyRobot.from_description(desc, geometry=False)
+    assert robot.nq_base == 0
+    b = np.array([[0.2, -0.1]])
+    T, _ = robot.tip_pose_and_jacobian(np.zeros(0), b)
+    assert np.allclose(T, robot.continuum.kinematics(b, jacobian=False).tip_pose, atol=FK_TOL)  # world = BDS

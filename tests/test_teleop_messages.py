@@ -20,13 +20,21 @@ def _master(**kw):
     return m.encode_master(**d)
 
 
+HEADER_SIZE = m.HEADER.size
+
+
 def test_round_trips():
     s = m.decode_master(_master())
     assert s.seq == 7 and s.position_m == (0.01, -0.02, 0.03) and s.operator_present and not s.clutch
     c = m.decode_command(m.encode_command(3, 10, 7, 9, 2, 5, (0, 0, 0.03), Q, (1e-3, -2e-3, 1e-3)))
     assert c.values == (1e-3, -2e-3, 1e-3) and c.master_seq == 7 and c.limit_flags == 5
     st_ = m.decode_state(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q))
-    assert st_.n_segments == 1 and st_.bending_rad == (0.1, 0.2)
+    assert st_.n_segments == 1 and st_.bending_rad == (0.1, 0.2) and st_.base_q == ()
+    sb = m.decode_state(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q, (0.01, -0.02, 0.05, 0.3)))
+    assert sb.q_m == (1e-3, 0.0, -1e-3) and sb.bending_rad == (0.1, 0.2) and sb.base_q == (0.01, -0.02, 0.05, 0.3)
+    bad = bytearray(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q, (0.01,)))
+    bad[HEADER_SIZE + 10] = 2  # n_base says 2, the payload carries 1
+    assert _reason(bytes(bad), m.decode_state) == "size"
     t = m.decode_tracker(m.encode_tracker(1, 2, 3, (0, 0, 0.03), Q))
     assert t.position_m == (0.0, 0.0, 0.03)
     s2 = m.decode_status(m.encode_status(4, 5, "following", {"counters": {"a": 1}}))

@@ -196,7 +196,8 @@ def _predicted_static_error_m(uncalibrated: bool) -> float:
     from teleop.master import ScriptedDevice
     from teleop.plant import PlantOptions, TruePlant
     from teleop.slave import build_controller_robot
-    desc, ctl_robot = build_controller_robot(ROBOT, uncalibrated)
+    desc, whole = build_controller_robot(ROBOT, uncalibrated)
+    ctl_robot = whole.continuum
     plant = TruePlant(cbr.load_robot(ROBOT), PlantOptions(), log=open(os.devnull, "w"))
     dev = ScriptedDevice(ctl_robot, "circle")
     errs = []

@@ -1,10 +1,12 @@
 """The slave controller's semantics without transport: alignment, clutch, watchdog, limits, NaN."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from cbr.ik import InfeasibleConfigurationError
 from teleop import messages as msg
 from teleop.master import ScriptedDevice
 from teleop.slave import Flags, SlaveController, SlaveOptions, State, build_controller_robot
@@ -30,7 +32,7 @@ def test_follows_after_alignment_and_tracks(robot):
         s = _sample(dev, i)
         out = ctl.tick(i * MS, s, i * MS)
         if i > 1500:
-            p, _ = ctl.follower.pose(out.bending_rad)
+            p, _ = ctl.pose(out.base_q, out.bending_rad)
             errs.append(math.dist(p, out.target_p))
     assert ctl.state == State.FOLLOWING and ctl.counters.alignments == 1
     assert max(errs) < 1e-5  # model tip follows the reachable target (one DLS step per tick)
@@ -87,7 +89,7 @@ def test_clutch_holds_and_reregisters(robot):
     for i in range(1200, 1700):  # the device moves while clutched
         out = ctl.tick(i * MS, _sample(dev, i, clutch=True), i * MS)
         assert out.state == State.CLUTCHED and out.q_m == q0
-    p_before, _ = ctl.follower.pose(ctl.b)
+    p_before, _ = ctl.pose(ctl.q_base, ctl.b)
     # released far from the clutch-in orientation: must re-align first
     out = ctl.tick(1700 * MS, _sample(dev, 1700, t_s=1.9), 1700 * MS)
     assert out.state == State.ALIGNING and out.q_m == q0
@@ -107,21 +109,38 @@ def test_operator_absent_idles(robot):
     assert out.state == State.IDLE and not out.moved
 
 
-def test_limits_hold_on_every_command(robot):
+@pytest.mark.parametrize("lock_base", [False, True])
+def test_limits_hold_on_every_command(lock_base):
+    robot = build_controller_robot("robots/xu_simaan_7p5mm.toml", False, lock_base=lock_base)[1]
     ctl = SlaveController(robot, SlaveOptions(scale=3.0))  # far beyond the workspace
     dev = ScriptedDevice(robot, "circle", amplitude_rad=math.radians(70))
-    lim = robot.limits[0]
+    lim = robot.continuum.limits[0]
+    base = robot.base
+    lo, hi = base.lower_position_limit_v, base.upper_position_limit_v
+    vmax = base.velocity_limit
     flags = 0
-    prev_b = None
+    prev_b = prev_qb = prev_vb = None
     for i in range(3000):
         out = ctl.tick(i * MS, _sample(dev, i), i * MS)
         flags |= out.flags
         assert all(-lim.pull_stroke_m - 1e-12 <= q <= lim.push_stroke_m + 1e-12 for q in out.q_m)
         assert math.hypot(*out.bending_rad) <= lim.max_bending_rad + 1e-12
+        qb = np.array(out.base_q)
+        assert np.all(qb >= lo - 1e-12) and np.all(qb <= hi + 1e-12)
         if prev_b is not None:
             assert math.dist(prev_b, out.bending_rad) <= ctl.opts.max_rate * 1e-3 + 1e-12
-        prev_b = list(out.bending_rad)
+            vb = (qb - prev_qb) / 1e-3
+            assert np.all(np.abs(vb) <= vmax + 1e-9)
+            assert np.all(np.abs(vb - prev_vb) <= ctl.opts.max_joint_accel * 1e-3 + 1e-9)
+            prev_vb = vb
+        else:
+            prev_vb = np.zeros(len(qb))
+        prev_b, prev_qb = list(out.bending_rad), qb
     assert flags & Flags.VELOCITY and flags & (Flags.BENDING | Flags.STROKE)
+    if lock_base:
+        assert robot.nq_base == 0 and out.base_q == []
+    else:
+        assert np.any(np.abs(np.array(out.base_q) - base.home()) > 1e-3)  # the base took part
 
 
 def test_nan_from_the_ik_never_reaches_q(robot):
@@ -129,8 +148,33 @@ def test_nan_from_the_ik_never_reaches_q(robot):
     dev = ScriptedDevice(robot, "circle")
     for i in range(1100):
         ctl.tick(i * MS, _sample(dev, i), i * MS)
-    q0 = list(ctl.q)
-    ctl.follower.step = lambda *a, **k: [math.nan, math.nan]
+    q0, qb0 = list(ctl.q), list(ctl.q_base)
+    real_step = ctl.ik.step
+
+    def nan_step(*a, **k):
+        s = real_step(*a, **k)
+        return dataclasses.replace(s, b=np.full_like(s.b, math.nan), q_base=np.full_like(s.q_base, math.nan))
+
+    ctl.ik.step = nan_step
     out = ctl.tick(1100 * MS, _sample(dev, 1100), 1100 * MS)
-    assert out.q_m == q0 and all(math.isfinite(v) for v in out.q_m)
+    assert out.q_m == q0 and out.base_q == qb0 and all(math.isfinite(v) for v in out.q_m)
     assert out.flags & Flags.NON_FINITE and ctl.counters.non_finite_commands == 1
+
+
+def test_typed_ik_error_holds_and_is_reported(robot):
+    ctl = SlaveController(robot, SlaveOptions())
+    dev = ScriptedDevice(robot, "circle")
+    for i in range(1100):
+        ctl.tick(i * MS, _sample(dev, i), i * MS)
+    q0 = list(ctl.q)
+
+    def failing(*a, **k):
+        raise InfeasibleConfigurationError(["joint x: made up for the test"])
+
+    ctl.ik.step = failing
+    out = ctl.tick(1100 * MS, _sample(dev, 1100), 1100 * MS)
+    assert out.q_m == q0 and out.flags & Flags.IK and not out.moved
+    assert "made up for the test" in ctl.status_body()["ik_error"]
+    ctl.ik.step = type(ctl.ik).step.__get__(ctl.ik)  # the IK recovers: following goes on
+    out = ctl.tick(1101 * MS, _sample(dev, 1101), 1101 * MS)
+    assert out.moved and not out.flags & Flags.IK and ctl.status_body()["ik_error"] == ""
