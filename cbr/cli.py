@@ -382,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .loads_cli import add_load_commands  # deflect, restore (paper Sec. 5)
 
     add_load_commands(sub)
+    from .calibrate_cli import add_calibrate_command  # Eq. 38 from recorded trials (imports teleop lazily)
+
+    add_calibrate_command(sub)
     return parser
 
 
