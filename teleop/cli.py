@@ -51,21 +51,75 @@ def _parser() -> argparse.ArgumentParser:
     add_transport_args(pp)
     pr = sub.add_parser("record", help="write every topic of a robot to an MCAP file")
     pr.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
-    pr.add_argument("--out", required=True, metavar="PATH.mcap")
+    pr.add_argument("--out", metavar="PATH.mcap",
+                    help="default recordings/<YYYYmmdd-HHMMSS>_<robot>.mcap")
     pr.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                     help="a session parameter for the recording's 'session' metadata record (repeatable)")
     add_transport_args(pr)
     pi = sub.add_parser("inspect", help="topics, counts, rates, duration and metadata of a recording")
     pi.add_argument("file", metavar="FILE.mcap")
     pi.add_argument("--json", action="store_true", help="print one JSON object")
+    pl = sub.add_parser("replay", help="republish a recording on zenoh with its recorded timing, or --resimulate")
+    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("--rate", type=float, default=1.0, help="x the recorded speed (default 1)")
+    pl.add_argument("--loop", action="store_true", help="start again at the end (until SIGINT or q)")
+    pl.add_argument("--start", type=float, default=0.0, metavar="S", help="from this offset after the first message (s)")
+    pl.add_argument("--end", type=float, default=None, metavar="S", help="up to this offset (s; default the end)")
+    pl.add_argument("--topics", action="append", default=[], metavar="GLOB",
+                    help="only topics matching (after cbr/<robot>/, or whole keys; repeatable, comma-separated)")
+    pl.add_argument("--wait-subscriber", type=float, default=5.0, metavar="S",
+                    help="wait this long for a subscriber before the first message (default 5 s; 0: no wait)")
+    pl.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    pl.add_argument("--viz", action="store_true", help="also draw the replayed messages in meshcat (teleop.viz)")
+    pl.add_argument("--resimulate", action="store_true",
+                    help="what-if: drive a live slave and plant with the recorded master stream, compare tracking")
+    pl.add_argument("--robot", default=None, metavar="FILE", help="--resimulate with this robot (default the recorded)")
+    pl.add_argument("--uncalibrated", action="store_true", help="--resimulate with the uncalibrated controller")
+    pl.add_argument("--record", metavar="PATH.mcap", help="--resimulate: record the new run")
+    pl.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    add_transport_args(pl)
+    pc = sub.add_parser("recover", help="rewrite a truncated recording (a killed logger) into a complete one")
+    pc.add_argument("file", metavar="FILE.mcap")
+    pc.add_argument("-o", "--out", metavar="OUT.mcap", help="default FILE's stem + .recovered.mcap")
+    pc.add_argument("--json", action="store_true", help="print one JSON object")
     pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
     pe.add_argument("--seconds", type=float, default=10.0)
     pe.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap")
     pe.add_argument("--uncalibrated", action="store_true")
-    pe.add_argument("--record", metavar="PATH.mcap", help="record every topic to this MCAP file")
+    pe.add_argument("--record", metavar="PATH.mcap", nargs="?", const="",
+                    help="record every topic to this MCAP file (no PATH: recordings/<date>_<robot>.mcap)")
     pe.add_argument("--summary-json", metavar="PATH", help="write the summary as JSON")
     return p
+
+
+def _replay(a: argparse.Namespace, stop) -> None:
+    """``teleop replay``: republish (``run_replay``) or ``--resimulate``; errors raise (``main`` prints one line)."""
+    from .errors import ConfigError
+    from .replay import ReplayOptions, format_resimulation, resimulate, run_replay
+    from .transport import config_from_args
+    if a.resimulate:
+        r = resimulate(a.file, stop, a.robot, a.uncalibrated, a.record)
+        print(format_resimulation(r))
+    else:
+        topics = [g.strip() for arg in a.topics for g in arg.split(",") if g.strip()]
+        o = ReplayOptions(rate=a.rate, loop=a.loop, start_s=a.start, end_s=a.end, topics=topics,
+                          progress=False if a.no_progress else None, wait_subscriber_s=a.wait_subscriber)
+        sinks = []
+        if a.viz:
+            from .replay import viz_sink
+            sinks.append(viz_sink(a.robot, a.file))
+        r = run_replay(config_from_args(a, "replay"), a.file, o, stop, sinks)
+        te = r["timing_error_us"]
+        print(f"replayed {r['messages']} messages ({r['loops']} passes) in {r['wall_s']:.3f} s; timing error "
+              f"p50 / p99 / max {te['p50'] or 0:.0f} / {te['p99'] or 0:.0f} / {te['max'] or 0:.0f} us, "
+              f"{r['late_over_1ms']} over 1 ms")
+    if a.json:
+        try:
+            with open(a.json, "w") as fh:
+                json.dump(r, fh, indent=2, default=str)
+        except OSError as exc:
+            raise ConfigError(f"--json {a.json!r}: {exc.strerror}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,10 +136,21 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(json.dumps(info) if a.json else format_inspection(info))
         return 0
+    if a.command == "recover":
+        from .recover import format_recovery, recover_recording
+        try:
+            r = recover_recording(a.file, a.out)
+        except CbrError as exc:
+            print(f"teleop recover: error: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(r) if a.json else format_recovery(r))
+        return 0
     stop = StopFlag()
     realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:
-        if a.command == "master":
+        if a.command == "replay":
+            _replay(a, stop)
+        elif a.command == "master":
             from .master import options_from_args, run_master
             o = options_from_args(a)
             _result(run_master(config_from_args(a, "master"), None, o, stop))
@@ -100,7 +165,12 @@ def main(argv: list[str] | None = None) -> int:
         elif a.command == "record":
             from .recorder import run_recorder
             session_params = dict(m.split("=", 1) if "=" in m else (m, "") for m in a.meta)
-            _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop, session_params))
+            if a.out is not None and not a.out.strip():
+                print("teleop record: error: --out '': expected a file path", file=sys.stderr)
+                return 2
+            from .recorder import READY_LINE
+            _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop, session_params,
+                                 on_ready=lambda: print(READY_LINE, flush=True)))
         elif a.command == "session":
             from .session import SessionOptions, format_summary, run_session
             if not (0 < a.seconds <= 86400):
@@ -110,6 +180,10 @@ def main(argv: list[str] | None = None) -> int:
                 print("teleop session: error: --master keyboard needs the master in this terminal; run "
                       "`teleop master --master keyboard` next to `teleop session`'s slave and plant", file=sys.stderr)
                 return 2
+            if a.record == "":
+                import cbr
+                from .recorder import default_recording_path
+                a.record = str(default_recording_path(cbr.load_robot(a.robot).name))
             o = SessionOptions(seconds=a.seconds, robot_file=a.robot, master=a.master, uncalibrated=a.uncalibrated,
                                record=a.record, summary_json=a.summary_json)
             s = run_session(o, stop)

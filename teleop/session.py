@@ -243,6 +243,8 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
             meta = [f"seconds={o.seconds}", f"master={o.master}", f"uncalibrated={o.uncalibrated}",
                     f"robot_file={o.robot_file}"]
             start("logger", ["--robot", o.robot_file, "--out", o.record] + [a for m in meta for a in ("--meta", m)])
+            from .recorder import wait_ready  # subscribed before the others start: it records their first messages
+            wait_ready(procs["logger"], READY_TIMEOUT_S)
         start("plant", ["--robot", o.robot_file] + o.extra_plant_args)
         start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else []) + o.extra_slave_args)
         t_wait = time.monotonic()

@@ -1,0 +1,489 @@
+"""``teleop replay FILE``: republish a recording's topics on zenoh with their recorded timing.
+
+Every raw channel of the recording (the payloads as they were published; derived ``/...`` channels
+are never republished) whose topic matches ``--topics`` is published again on its recorded key,
+in file order (the order the logger received them), message ``i`` at the absolute deadline
+``t_start + (log_time_i - log_time_window_start) / rate`` (CLOCK_MONOTONIC): the replay thread sleeps
+until ``SPIN_NS`` before the deadline, then spins, so lateness never accumulates.  A reader thread
+decompresses the file ahead of the deadlines (``READ_AHEAD`` messages), so chunk decoding does not
+delay a message.  Options: ``--rate``, ``--loop``, ``--start``/``--end`` offsets (s from the
+recording's first message), ``--topics`` globs; the space bar pauses and resumes (stdin a TTY),
+``q`` stops; a progress bar on stderr (a TTY).  Replay waits (``--wait-subscriber``) for a
+subscriber before the first message, so nothing is published into the void.
+
+Per-message sinks (:data:`Sink`): ``run_replay(..., sinks=[f])`` calls ``f(key, payload,
+log_time_ns)`` from the replay thread right after each publish (``--viz`` adds meshcat's).  A sink
+must return quickly (tens of microseconds: hand heavy work to a thread of its own); one that raises
+is dropped with a note on stderr and the replay goes on.
+
+What-if replay (:func:`resimulate`, ``--resimulate``): the recording's master stream drives a new
+live session (slave and plant processes, :func:`teleop.session.run_session`), possibly with another
+robot file or the uncalibrated controller, and the new run's tracking error is reported beside the
+recorded run's, computed from the file by the session's own :class:`~teleop.session.Monitor` (the
+plant's true tip against the slave's target while following).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import os
+import queue
+import select
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from .clock import StopFlag
+from .errors import ConfigError, TeleopError
+from .recorder import is_derived_topic
+from .recover import open_scanner, read_summary
+
+__all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "ReplayOptions", "ReplayPlan", "plan_replay", "run_replay",
+           "recorded_tracking", "resimulate", "format_resimulation", "MAX_RATE"]
+
+#: Sleep until this long before a message's deadline, then spin (ns).
+SPIN_NS = 200_000
+#: Messages the reader thread keeps decoded ahead of the replay thread.
+READ_AHEAD = 20_000
+#: Largest --rate.
+MAX_RATE = 1000.0
+#: A sink: ``sink(key, payload, log_time_ns)``, called after each publish.
+Sink = Callable[[str, bytes, int], None]
+_END = object()
+
+
+@dataclass
+class ReplayOptions:
+    """``rate`` (x recorded speed, 0 < rate <= MAX_RATE), ``loop``, ``start_s``/``end_s`` (s from the first
+    message; None: the end), ``topics`` (globs on the topic after ``cbr/<robot>/`` or on the whole key),
+    ``progress``/``keyboard`` (None: when stderr / stdin is a TTY), ``wait_subscriber_s`` (s, 0: none)."""
+
+    rate: float = 1.0
+    loop: bool = False
+    start_s: float = 0.0
+    end_s: float | None = None
+    topics: list[str] = field(default_factory=list)
+    progress: bool | None = None
+    keyboard: bool | None = None
+    wait_subscriber_s: float = 5.0
+
+
+@dataclass
+class ReplayPlan:
+    path: str
+    prefix: str
+    channels: dict[int, str]  # channel id -> key
+    t_first_ns: int
+    t_last_ns: int
+    window_ns: tuple[int, int]
+    counts: dict[str, int]
+
+
+def _topic_of(key: str, prefix: str) -> str:
+    return key[len(prefix) + 1:] if key.startswith(prefix + "/") else key
+
+
+def plan_replay(path: str | Path, o: ReplayOptions) -> ReplayPlan:
+    """Check the options against the file (complete, topics, window); one ConfigError naming what is wrong."""
+    if not (isinstance(o.rate, (int, float)) and math.isfinite(o.rate) and 0 < o.rate <= MAX_RATE):
+        raise ConfigError(f"--rate {o.rate}: expected 0 < rate <= {MAX_RATE:g}")
+    if not (math.isfinite(o.start_s) and o.start_s >= 0):
+        raise ConfigError(f"--start {o.start_s}: expected a time >= 0 s")
+    if not (math.isfinite(o.wait_subscriber_s) and 0 <= o.wait_subscriber_s <= 3600):
+        raise ConfigError(f"--wait-subscriber {o.wait_subscriber_s}: expected 0 <= seconds <= 3600")
+    fh, sc = open_scanner(path)
+    try:
+        s = read_summary(fh, sc.size)
+    finally:
+        fh.close()
+    if s is None:
+        raise ConfigError(f"{str(path)!r}: no readable summary section (a truncated or damaged recording?); "
+                          f"`teleop recover {path}` rewrites it into a complete file")
+    stats, channels, _ = s
+    raw = {cid: c.topic for cid, c in channels.items() if not is_derived_topic(c.topic)}
+    if not raw:
+        raise ConfigError(f"{str(path)!r}: no recorded topic to replay")
+    keys = sorted(raw.values())
+    parts = [k.split("/") for k in keys]
+    common = 0
+    while all(len(p) > common + 1 and p[common] == parts[0][common] for p in parts) and common < 2:
+        common += 1
+    if common == 0:
+        raise ConfigError(f"{str(path)!r}: the recorded keys share no prefix ({', '.join(keys[:4])}): cannot replay")
+    prefix = "/".join(parts[0][:common])
+    if o.topics:
+        sel = {cid: k for cid, k in raw.items()
+               if any(fnmatch.fnmatchcase(_topic_of(k, prefix), g) or fnmatch.fnmatchcase(k, g) for g in o.topics)}
+        if not sel:
+            raise ConfigError(f"--topics {' '.join(o.topics)}: matches none of the recorded topics "
+                              f"({', '.join(_topic_of(k, prefix) for k in keys)})")
+    else:
+        sel = raw
+    t0, t1 = stats.message_start_time, stats.message_end_time
+    dur = (t1 - t0) * 1e-9
+    end_s = dur if o.end_s is None else o.end_s
+    if not (math.isfinite(end_s) and o.start_s < end_s):
+        raise ConfigError(f"--end {end_s}: expected a time after --start {o.start_s} s")
+    if o.start_s >= dur and dur > 0:
+        raise ConfigError(f"--start {o.start_s}: expected 0 <= start < {dur:.3f} s (the recording's duration)")
+    counts = {_topic_of(k, prefix): int(stats.channel_message_counts.get(cid, 0)) for cid, k in sel.items()}
+    return ReplayPlan(str(path), prefix, sel, t0, t1, (t0 + int(o.start_s * 1e9), t0 + int(min(end_s, dur) * 1e9)),
+                      counts)
+
+
+class _Keyboard:
+    """Space toggles pause, q quits (stdin in cbreak mode, restored on close)."""
+
+    def __init__(self):
+        import termios
+        import tty
+
+        self._fd = sys.stdin.fileno()
+        self._saved = termios.tcgetattr(self._fd)
+        tty.setcbreak(self._fd)
+
+    def keys(self) -> str:
+        out = ""
+        while select.select([self._fd], [], [], 0)[0]:
+            c = os.read(self._fd, 1)
+            if not c:
+                break
+            out += c.decode(errors="ignore")
+        return out
+
+    def close(self) -> None:
+        import termios
+
+        termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+
+
+def _bar(frac: float, t_s: float, total_s: float, rate: float, n: int, paused: bool, loop: int) -> str:
+    w = 30
+    k = int(max(0.0, min(1.0, frac)) * w)
+    state = " PAUSED (space: resume)" if paused else ""
+    lp = f" loop {loop + 1}" if loop else ""
+    return f"\r[{'#' * k}{'-' * (w - k)}] {t_s:7.2f}/{total_s:.2f} s  x{rate:g}  {n} msgs{lp}{state}   "
+
+
+def _pcts_us(v: list[int]) -> dict:
+    if not v:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    s = sorted(v)
+
+    def at(p: float) -> float:
+        return s[min(len(s) - 1, int(round(p / 100 * (len(s) - 1))))] * 1e-3
+
+    return {"n": len(s), "p50": at(50), "p99": at(99), "max": s[-1] * 1e-3}
+
+
+def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks: list[Sink] | None = None,
+               log: TextIO = sys.stderr) -> dict:
+    """Replay ``path`` (see the module docstring) until its end (or ``stop``, or ``q``).
+
+    Returns ``{path, published (per topic), messages, loops, late_over_1ms, timing_error_us {n, p50, p99,
+    max}, wall_s}``; the timing error is publish time minus deadline (us), over every message.
+    """
+    from .transport import Node, open_session
+
+    plan = plan_replay(path, o)
+    sinks = list(sinks or [])
+    lo, hi = plan.window_ns
+    span_ns = max(1, hi - lo)
+    q: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+    done = threading.Event()
+    read_error: list[str] = []
+
+    def reader() -> None:
+        n_pass = 0
+        while not done.is_set():
+            fh, sc = open_scanner(plan.path)
+            try:
+                for ch, m in sc.messages():
+                    if done.is_set():
+                        return
+                    key = plan.channels.get(ch.id)
+                    if key is None or m.log_time < lo:
+                        continue
+                    if m.log_time > hi:
+                        continue
+                    q.put((key, m.data, m.log_time))
+                if sc.stop_reason is not None and not sc.complete:
+                    read_error.append(f"{plan.path!r}: {sc.stop_reason}")
+                    break
+            except OSError as exc:
+                read_error.append(f"{plan.path!r}: {exc.strerror}")
+                break
+            finally:
+                fh.close()
+            q.put(_END)
+            n_pass += 1
+            if not o.loop:
+                break
+        q.put(_END)
+
+    node = Node(open_session(config), plan.prefix, "replay")
+    topics = {key: _topic_of(key, plan.prefix) for key in plan.channels.values()}
+    for topic in topics.values():
+        node.declare(topic, drop=False)  # a slow subscriber delays the replay rather than losing messages
+    th = threading.Thread(target=reader, name="replay-reader", daemon=True)
+    th.start()
+    show = sys.stderr.isatty() if o.progress is None else o.progress
+    kb = None
+    if (sys.stdin.isatty() if o.keyboard is None else o.keyboard):
+        try:
+            kb = _Keyboard()
+        except (OSError, ValueError, ImportError):
+            kb = None
+    errs: list[int] = []
+    n = loops = late = 0
+    paused = quit_ = False
+    t_wall0 = time.monotonic()
+    try:
+        if o.wait_subscriber_s > 0:
+            # the first topic's subscriber (a subscriber of cbr/<robot>/** matches every topic at once);
+            # then a moment for the others' declarations to arrive
+            names = sorted(topics.values())
+            if node.wait_matched(names[0], o.wait_subscriber_s, stop):
+                for t in names[1:]:
+                    node.wait_matched(t, 0.05, stop)
+            else:
+                print(f"teleop replay: no subscriber within {o.wait_subscriber_s:g} s; replaying anyway", file=log)
+        publish = node.publish
+        mono = time.monotonic_ns
+        t_start = mono() + 2_000_000
+        last_draw = 0
+        t_now_s = 0.0
+        while not stop.is_set() and not quit_:
+            item = q.get()
+            if item is _END:
+                if read_error:
+                    raise ConfigError(read_error[0])
+                loops += 1
+                if not o.loop or not th.is_alive() and q.empty():
+                    break
+                t_start = mono() + 2_000_000
+                continue
+            key, data, t_log = item
+            deadline = t_start + int((t_log - lo) / o.rate)
+            while True:
+                now = mono()
+                rem = deadline - now
+                if rem > 2_000_000 or paused:
+                    if kb is not None:
+                        for c in kb.keys():
+                            if c == " ":
+                                paused = not paused
+                                if paused:
+                                    t_pause = mono()
+                                else:
+                                    shift = mono() - t_pause
+                                    t_start += shift
+                                    deadline += shift
+                            elif c in "qQ":
+                                quit_ = True
+                    if show and now - last_draw > 100_000_000:
+                        last_draw = now
+                        log.write(_bar((t_log - lo) / span_ns, t_now_s, span_ns * 1e-9, o.rate, n, paused, loops))
+                        log.flush()
+                    if quit_ or stop.is_set():
+                        break
+                    if paused:
+                        time.sleep(0.02)
+                        continue
+                    rem = deadline - mono()
+                if rem > SPIN_NS:
+                    time.sleep(min(rem - SPIN_NS, 20_000_000) * 1e-9)
+                    continue
+                while mono() < deadline:
+                    pass
+                break
+            if quit_ or stop.is_set():
+                break
+            t_pub = mono()
+            publish(topics[key], data)
+            err = t_pub - deadline
+            errs.append(err)
+            if err > 1_000_000:
+                late += 1
+            n += 1
+            t_now_s = (t_log - lo) * 1e-9
+            for s in list(sinks):
+                try:
+                    s(key, data, t_log)
+                except Exception as exc:  # noqa: BLE001 - a sink (viewer) failing must not stop the replay
+                    sinks.remove(s)
+                    print(f"teleop replay: a sink failed and was dropped: {type(exc).__name__}: {exc}", file=log)
+    finally:
+        done.set()
+        while True:  # unblock the reader
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                break
+        if kb is not None:
+            kb.close()
+        if show:
+            log.write("\n")
+        for s in sinks:
+            close = getattr(s, "close", None)
+            if callable(close):
+                close()
+        node.close()
+    return {"path": plan.path, "published": dict(node.published), "messages": n, "loops": loops,
+            "late_over_1ms": late, "timing_error_us": _pcts_us(errs), "wall_s": time.monotonic() - t_wall0}
+
+
+# ------------------------------------------------------------------ what-if replay
+
+def _rms(v: list[float]) -> float:
+    return math.sqrt(sum(x * x for x in v) / len(v)) if v else float("nan")
+
+
+def recorded_tracking(path: str | Path) -> dict:
+    """The recorded run's figures as the session's :class:`~teleop.session.Monitor` computes them live.
+
+    The file's raw messages go through a Monitor in their recorded order (its definitions: the plant's
+    true tip, and the tracker, against the slave's target while FOLLOWING; master-to-command latency).
+    Returns ``tracking_rms`` {position_m, angle_rad, bending_angle_rad, samples}, ``tracking_rms_tracker``
+    {position_m, angle_rad, samples}, ``latency_us`` {p50, p99, n}, ``slave`` {states},
+    ``master_span_s`` (s), ``robot_file`` (the recorded one, None if it is not here) and ``calibrated``.
+    """
+    from .session import Monitor
+    from .transport import Node, make_config, open_session
+
+    plan = plan_replay(path, ReplayOptions())
+    fh, sc = open_scanner(path)
+    node = Node(open_session(make_config([], [])), plan.prefix, "recorded")
+    m_first = m_last = None
+    try:
+        mon = Monitor(node)
+        for ch, m in sc.messages():
+            if is_derived_topic(ch.topic):
+                continue
+            mon._on(ch.topic, m.data, m.log_time)
+            if ch.topic.endswith("/master/pose"):
+                m_first = m.log_time if m_first is None else m_first
+                m_last = m.log_time
+    finally:
+        fh.close()
+        node.close()
+    if sc.stop_reason is not None and not sc.complete:
+        raise ConfigError(f"{str(path)!r}: {sc.stop_reason}; `teleop recover` rewrites it")
+    if m_first is None:
+        raise ConfigError(f"{str(path)!r}: no master stream (.../master/pose) to resimulate")
+    import numpy as np
+
+    lat = np.asarray(mon.latency_ns, dtype=float) / 1e3
+    md = {m.name: dict(m.metadata) for m in sc.metadata}
+    robot_file = md.get("robot", {}).get("file")
+    return {"tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),
+                             "bending_angle_rad": _rms(mon.err_bend), "samples": len(mon.err_p)},
+            "tracking_rms_tracker": {"position_m": _rms(mon.trk_p), "angle_rad": _rms(mon.trk_a),
+                                     "samples": len(mon.trk_p)},
+            "latency_us": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
+                           "p99": float(np.percentile(lat, 99)) if lat.size else None, "n": int(lat.size)},
+            "slave": {"states": mon.states_seen}, "master_span_s": (m_last - m_first) * 1e-9,
+            "robot_file": robot_file if robot_file and Path(robot_file).is_file() else None,
+            "calibrated": md.get("session", {}).get("uncalibrated", "False") != "True"}
+
+
+def resimulate(path: str | Path, stop: StopFlag, robot_file: str | None = None, uncalibrated: bool = False,
+               record: str | None = None, log: TextIO = sys.stderr) -> dict:
+    """Drive a live slave and plant with the recording's master stream; the new and the recorded figures.
+
+    Returns ``{recorded, new, robot_file, uncalibrated}``: ``recorded`` from :func:`recorded_tracking`,
+    ``new`` the session summary of the new run.
+    """
+    from . import DEFAULT_ROBOT_FILE
+    from .session import SessionOptions, run_session
+
+    rec = recorded_tracking(path)
+    robot = robot_file or rec["robot_file"] or DEFAULT_ROBOT_FILE
+    if not Path(robot).is_file():
+        raise ConfigError(f"--robot {robot!r}: no such robot description file")
+    seconds = rec["master_span_s"] + 0.3
+    if not (0 < seconds <= 86400):
+        raise ConfigError(f"{str(path)!r}: master stream of {rec['master_span_s']:.3f} s; expected 0 < span <= 1 day")
+    new = run_session(SessionOptions(seconds=seconds, robot_file=robot, master=str(path), uncalibrated=uncalibrated,
+                                     record=record), stop, log=log)
+    bad = {n: c for n, c in new["exit_codes"].items() if c != 0}
+    if bad:
+        raise TeleopError(f"the resimulated session's nodes failed: {bad}")
+    return {"recorded": rec, "new": new, "robot_file": robot, "uncalibrated": uncalibrated}
+
+
+def format_resimulation(r: dict) -> str:
+    """Recorded and new run side by side (tracking RMS against the target while following, latency)."""
+    rec, new = r["recorded"], r["new"]
+
+    def f(v, scale=1.0, fmt="{:.3f}"):
+        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v * scale)
+
+    deg = 180 / math.pi
+    rows = [
+        ("", "recorded", "resimulated"),
+        ("robot file", str(rec["robot_file"] or "?"), r["robot_file"]),
+        ("controller", "calibrated" if rec["calibrated"] else "uncalibrated",
+         "uncalibrated" if r["uncalibrated"] else "calibrated"),
+        ("tracking RMS, true tip (mm)", f(rec["tracking_rms"]["position_m"], 1e3), f(new["tracking_rms"]["position_m"], 1e3)),
+        ("orientation RMS (deg)", f(rec["tracking_rms"]["angle_rad"], deg, "{:.2f}"),
+         f(new["tracking_rms"]["angle_rad"], deg, "{:.2f}")),
+        ("bending angle RMS (deg)", f(rec["tracking_rms"]["bending_angle_rad"], deg, "{:.2f}"),
+         f(new["tracking_rms"]["bending_angle_rad"], deg, "{:.2f}")),
+        ("tracking RMS, tracker (mm)", f(rec["tracking_rms_tracker"]["position_m"], 1e3),
+         f(new["tracking_rms_tracker"]["position_m"], 1e3)),
+        ("samples (following)", str(rec["tracking_rms"]["samples"]), str(new["tracking_rms"]["samples"])),
+        ("latency p50 / p99 (us)", f"{f(rec['latency_us']['p50'], fmt='{:.0f}')} / {f(rec['latency_us']['p99'], fmt='{:.0f}')}",
+         f"{f(new['latency_us']['p50'], fmt='{:.0f}')} / {f(new['latency_us']['p99'], fmt='{:.0f}')}"),
+        ("slave states", " -> ".join(rec["slave"]["states"]), " -> ".join(new["slave"]["states"])),
+    ]
+    a = max(len(x[0]) for x in rows)
+    b = max(len(x[1]) for x in rows)
+    out = [f"{x:<{a}}  {y:>{b}}  {z}" for x, y, z in rows]
+    e0, e1 = rec["tracking_rms"]["position_m"], new["tracking_rms"]["position_m"]
+    if e0 and e1 and math.isfinite(e0) and math.isfinite(e1):
+        out.append(f"{'difference':<{a}}  {'':>{b}}  {f(e1 - e0, 1e3, '{:+.3f}')} mm ({e1 / e0:.2f}x the recorded error)")
+    return "\n".join(out)
+
+
+def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
+    """A sink drawing the replayed messages in meshcat (``--viz``): teleop.viz's scene fed in-process.
+
+    The scene draws at its own rate in its own thread (latest message per topic), so the replay thread
+    only hands payloads over.  ``robot_file`` defaults to the recording's robot.  The sink's ``close()``
+    stops the drawing thread and the meshcat server.
+    """
+    import cbr
+
+    from . import DEFAULT_ROBOT_FILE
+    from . import viz
+
+    robot = robot_file
+    if robot is None:
+        fh, sc = open_scanner(path)
+        try:
+            for _ in sc.messages():
+                break
+        finally:
+            fh.close()
+        f = next((dict(m.metadata).get("file") for m in sc.metadata if m.name == "robot"), None)
+        robot = f if f and Path(f).is_file() else DEFAULT_ROBOT_FILE
+    server = viz.MeshcatServer(0)
+    client = viz.MeshcatClient(server.zmq_url, viz.ZMQ_TIMEOUT_S, web_url=server.web_url)
+    node = viz.VizNode(viz.RobotScene(cbr.load_robot(robot), client))
+    node.start()
+    print(f"teleop replay: viewer at {server.web_url}", file=sys.stderr)
+
+    def sink(key: str, payload: bytes, log_time_ns: int) -> None:
+        node.submit_payload(key, payload)
+
+    def close() -> None:
+        node.stop()
+        server.close()
+
+    sink.close = close  # type: ignore[attr-defined]
+    return sink
