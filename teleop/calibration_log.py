@@ -187,7 +187,8 @@ def robot_from_recording(metadata: dict, path: str) -> cbr.robot.RobotDescriptio
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path!r}: its robot description is not valid TOML ({exc})") from None
-    data.pop("base", None)
+    if data.pop("base", None) is not None and isinstance(data.get("illustrative"), list):
+        data["illustrative"] = [p for p in data["illustrative"] if not str(p).startswith("base")]
     return cbr.robot.parse_robot(data, f"{path} (recorded robot description)")
 
 
