@@ -73,6 +73,10 @@ BAD = [
     (lambda d: d.__setitem__("segments", []), "segments"),
     (lambda d: d.__setitem__("illustrative", ["segments[5].name"]), "illustrative[0]"),
     (lambda d: d["base"].__setitem__("rpy_deg", [0.0, 0.0]), "base.rpy_deg"),
+    (lambda d: d["segments"][1].__setitem__("pitch_radius_mm", math.nan), "segments[1].pitch_radius_mm"),
+    (lambda d: d["segments"][0]["limits"].__setitem__("pull_stroke_mm", math.inf), "segments[0].limits.pull_stroke_mm"),
+    (lambda d: d["base"].__setitem__("urdf", "base/no_such_base.urdf"), "base.urdf"),
+    (lambda d: d["segments"][0]["backbones"]["youngs_modulus_gpa"].pop(), "segments[0].backbones.youngs_modulus_gpa"),
 ]
 
 
@@ -82,6 +86,9 @@ def test_bad_field_is_reported_with_its_path(mutate, path):
     mutate(d)
     probs = _problems(d)
     assert path in probs, list(probs)
+    with pytest.raises(RobotFileError) as e:
+        parse_robot(d, str(ROBOTS / "test.toml"))
+    assert path in str(e.value)  # the one error message names every field path
 
 
 def test_all_problems_are_reported_at_once():

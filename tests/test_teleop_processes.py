@@ -14,81 +14,10 @@ import time
 import numpy as np
 import pytest
 
+from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collector, Mesh, stop_node as _stop
 from teleop import messages as msg
 from teleop.slave import State
-from teleop.transport import (TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATUS, Node, free_port, key_prefix,
-                              loopback_endpoint, make_config, open_session)
-
-ROBOT = "robots/xu_simaan_7p5mm.toml"
-PREFIX = key_prefix("xu-simaan-7.5mm")
-WATCHDOG_MS = 50.0
-PERIOD_MS = 1.0
-#: Scheduling allowance on a shared 2-core machine (other processes run too), added to 50 ms + one period.
-SCHED_SLACK_MS = 5.0
-
-
-class Collector:
-    """Test-side zenoh peer: records every command (receive time, state, q) and the latest status."""
-
-    def __init__(self, node):
-        self.lock = threading.Lock()
-        self.cmds = []
-        self.status = None
-        self.master_last_send = 0
-        node.subscribe(TOPIC_Q_CMD, self._cmd)
-        node.subscribe(TOPIC_STATUS, self._status)
-        node.subscribe(TOPIC_MASTER, self._master)
-
-    def _cmd(self, p, t):
-        c = msg.decode_command(p)
-        with self.lock:
-            self.cmds.append((t, c.t_send_ns, c.state, c.values))
-
-    def _status(self, p, t):
-        self.status = msg.decode_status(p)
-
-    def _master(self, p, t):
-        try:
-            self.master_last_send = msg.decode_master(p).t_send_ns
-        except msg.DecodeError:
-            pass
-
-    def wait_state(self, state, timeout):
-        t_end = time.monotonic() + timeout
-        while time.monotonic() < t_end:
-            with self.lock:
-                if self.cmds and self.cmds[-1][2] == state:
-                    return True
-            time.sleep(0.01)
-        return False
-
-
-class Mesh:
-    def __init__(self, names):
-        self.ports = {n: free_port() for n in names}
-
-    def args(self, me):
-        out = ["--listen", loopback_endpoint(self.ports[me])]
-        for n, p in self.ports.items():
-            if n != me:
-                out += ["--connect", loopback_endpoint(p)]
-        return out
-
-    def start(self, node, me, *extra):
-        return subprocess.Popen([sys.executable, "-m", "teleop.cli", node, "--robot", ROBOT, *extra, *self.args(me)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _stop(p, timeout=2.0):
-    t0 = time.monotonic()
-    p.send_signal(signal.SIGINT)
-    try:
-        out, err = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.communicate()
-        pytest.fail(f"node did not exit within {timeout} s after SIGINT")
-    return time.monotonic() - t0, p.returncode, out, err
+from teleop.transport import TOPIC_MASTER, Node, loopback_endpoint, make_config, open_session
 
 
 @pytest.fixture
