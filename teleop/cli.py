@@ -1,4 +1,4 @@
-"""Command line of the telemanipulation pipeline: ``teleop master|slave|plant|record|session``.
+"""Command line of the telemanipulation pipeline: ``teleop master|slave|plant|record|session|viz``.
 
 Every node is ``run_<node>(zenoh_config, key_prefix, options, stop)``; the
 options of each come from its ``add_<node>_args`` / ``options_from_args``
@@ -90,6 +90,12 @@ def _parser() -> argparse.ArgumentParser:
     pe.add_argument("--record", metavar="PATH.mcap", nargs="?", const="",
                     help="record every topic to this MCAP file (no PATH: recordings/<date>_<robot>.mcap)")
     pe.add_argument("--summary-json", metavar="PATH", help="write the summary as JSON")
+    pe.add_argument("--viz", action="store_true",
+                    help="also run `teleop viz` (meshcat on 127.0.0.1) as a process; control does not wait for it")
+    from .viz import add_viz_args
+    pv = sub.add_parser("viz", help="meshcat scene of the robot (127.0.0.1), drawn from the topics at >= 30 Hz")
+    add_viz_args(pv)
+    add_transport_args(pv)
     return p
 
 
@@ -171,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
             from .recorder import READY_LINE
             _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop, session_params,
                                  on_ready=lambda: print(READY_LINE, flush=True)))
+        elif a.command == "viz":
+            from .viz import options_from_args, run_viz
+            o = options_from_args(a)
+            _result(run_viz(config_from_args(a, "viz"), None, o, stop))
         elif a.command == "session":
             from .session import SessionOptions, format_summary, run_session
             if not (0 < a.seconds <= 86400):
@@ -185,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                 from .recorder import default_recording_path
                 a.record = str(default_recording_path(cbr.load_robot(a.robot).name))
             o = SessionOptions(seconds=a.seconds, robot_file=a.robot, master=a.master, uncalibrated=a.uncalibrated,
-                               record=a.record, summary_json=a.summary_json)
+                               record=a.record, summary_json=a.summary_json, viz=a.viz)
             s = run_session(o, stop)
             print(format_summary(s))
             if a.summary_json:

@@ -61,6 +61,7 @@ class SessionOptions:
     uncalibrated: bool = False
     record: str | None = None
     summary_json: str | None = None
+    viz: bool = False  # also run `teleop viz` as a process (teleop.viz.VizProcess); its exit is no failure
     extra_master_args: list = field(default_factory=list)
     extra_slave_args: list = field(default_factory=list)
     extra_plant_args: list = field(default_factory=list)
@@ -238,6 +239,7 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
 
     stop_times: dict[str, float] = {}
     outputs: dict[str, tuple[str, str]] = {}
+    viz = None
     try:
         if o.record:
             meta = [f"seconds={o.seconds}", f"master={o.master}", f"uncalibrated={o.uncalibrated}",
@@ -247,6 +249,10 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
             wait_ready(procs["logger"], READY_TIMEOUT_S)
         start("plant", ["--robot", o.robot_file] + o.extra_plant_args)
         start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else []) + o.extra_slave_args)
+        if o.viz:  # only subscribes: nothing waits for it, and the session goes on if it dies
+            from .viz import VizProcess
+            viz = VizProcess(o.robot_file, [loopback_endpoint(ports[n]) for n in names], free_port(), env=env)
+            print(f"teleop session: viewer at {viz.url}", file=log)
         t_wait = time.monotonic()
         while not (mon.plant_seen and mon.slave_seen):
             mon.poll()
@@ -270,6 +276,8 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
                 if p.poll() is not None and n != "master":
                     raise TeleopError(f"{n} exited early with status {p.returncode}: {p.stderr.read().strip()[-500:]}")
     finally:
+        if viz is not None:
+            viz.interrupt()
         order = [n for n in ("slave", "plant", "master", "logger") if n in procs]
         t0 = time.monotonic()
         for n in order:
@@ -291,11 +299,15 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
             mon.poll()
             time.sleep(0.01)
         node.close()
+        viz_summary = viz.stop() if viz is not None else None
     results = {n: _parse_result(outputs[n][0]) for n in outputs}
     for n, (_, err) in outputs.items():
         if err.strip() and procs[n].returncode not in (0, None):
             print(f"teleop session: {n} (status {procs[n].returncode}): {err.strip()[-800:]}", file=log)
-    return _summary(o, desc, mon, results, stop_times, {n: p.returncode for n, p in procs.items()})
+    s = _summary(o, desc, mon, results, stop_times, {n: p.returncode for n, p in procs.items()})
+    if viz_summary is not None:
+        s["viz"] = viz_summary
+    return s
 
 
 def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict) -> dict:
@@ -360,5 +372,8 @@ def format_summary(s: dict) -> str:
         ("messages published / invalid / dropped", f"{m['published']} / {m['invalid']} / {m['dropped']}"),
         ("slave states", " -> ".join(s["slave"]["states"])),
     ]
+    if "viz" in s:
+        from .viz import format_viz_summary
+        rows.append(("viewer (teleop viz)", format_viz_summary(s["viz"])))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)
