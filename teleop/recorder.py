@@ -15,7 +15,7 @@ What a recording holds (docs/messages.md, "Recording"):
   data: ``/decoded/<topic>`` (every field of a binary message, decoded) and Foxglove's well-known
   ``foxglove.PoseInFrame`` (``/foxglove/tip_pose``, ``/foxglove/target_pose``,
   ``/foxglove/tracker_pose``, ``/foxglove/master_pose``) and ``foxglove.FrameTransforms``
-  (``/foxglove/tf``: base -> tip, base -> target, base -> tracker).  They are **decimated** to at most
+  (``/foxglove/tf``: world -> tip, world -> target, world -> tracker).  They are **decimated** to at most
   ``DERIVED_MAX_HZ`` per source key (the 1 kHz topics would otherwise triple the file and the
   logger's CPU); the raw channels keep every message.
 
@@ -74,7 +74,8 @@ READY_LINE = "TELEOP_RECORDER_READY"
 LAYOUT_SCHEMA_ENCODING = "cbr-layout-v1"
 #: Channel metadata key of a derived channel: the key expression it is derived from.
 DERIVED_META_KEY = "cbr.derived_from"
-FRAME_BASE = "base"
+#: Frame of the poses (docs/messages.md: the world, i.e. the base URDF's root) and of the master's device.
+FRAME_BASE = "world"
 FRAME_DEVICE = "device"
 _JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -108,20 +109,21 @@ _BODIES = {
         ("state", "B", 1, "", "0 idle, 1 aligning, 2 following, 3 clutched, 4 hold"),
         ("", "x", 3, "", "padding"),
         ("limit_flags", "I", 1, "", "1 velocity, 2 acceleration, 4 bending, 8 stroke, 16 non-finite, 32 watchdog, "
-                                   "64 plant lost"),
-        ("target_position_m", "d", 3, "m", "operator's scaled target position, robot base frame"),
+                                   "64 plant lost, 128 base joint limit, 256 IK error (docs/messages.md)"),
+        ("target_position_m", "d", 3, "m", "operator's scaled target position, world frame"),
         ("target_quaternion", "d", 4, "", "target orientation (w, x, y, z)"),
     ), ("values", "m", "q in m, segment-major (or base joints)")),
     msg.MessageKind.STATE: ("PlantState", (
         ("command_seq", "Q", 1, "", "seq of the command applied"),
         ("n_segments", "H", 1, "", "K"),
-        ("", "x", 6, "", "padding"),
-        ("tip_position_m", "d", 3, "m", "true tip position, robot base frame"),
+        ("n_base", "H", 1, "", "B, base joints"),
+        ("", "x", 4, "", "padding"),
+        ("tip_position_m", "d", 3, "m", "true tip position, world frame"),
         ("tip_quaternion", "d", 4, "", "true tip orientation (w, x, y, z)"),
-    ), ("values", "m, rad", "q_m[3K] applied, then bending_rad[2K]")),
+    ), ("values", "m, rad", "q_m[3K] applied, bending_rad[2K], then base_q[B] (m or rad); count = 5K + B")),
     msg.MessageKind.TRACKER: ("TrackerMeasurement", (
         ("t_measure_ns", "q", 1, "ns", "measurement time, CLOCK_MONOTONIC"),
-        ("position_m", "d", 3, "m", "measured tip position, robot base frame"),
+        ("position_m", "d", 3, "m", "measured tip position, world frame"),
         ("quaternion", "d", 4, "", "measured tip orientation (w, x, y, z)"),
     ), None),
 }
@@ -190,18 +192,19 @@ _DECODED_SCHEMAS = {
         **_HDR_PROPS, "master_seq": _int("master sample answered"), "master_t_send_ns": _int("its t_send_ns, ns"),
         "state": _int("0 idle, 1 aligning, 2 following, 3 clutched, 4 hold"),
         "limit_flags": _int("bit field, docs/messages.md"),
-        "target_position_m": _vec(3, "m", "target position, base frame"),
+        "target_position_m": _vec(3, "m", "target position, world frame"),
         "target_quaternion": _vec(4, "", "target orientation w, x, y, z"),
         "values": {"type": "array", "items": {"type": "number"}, "description": "q (m) or base joints"}}),
     msg.MessageKind.STATE: _obj("cbr.teleop.PlantState.json", "plant state, decoded", {
         **_HDR_PROPS, "command_seq": _int("command applied"), "n_segments": _int("K"),
         "q_m": {"type": "array", "items": {"type": "number"}, "description": "applied q, 3K values (m)"},
         "bending_rad": {"type": "array", "items": {"type": "number"}, "description": "true bending, 2K (rad)"},
-        "tip_position_m": _vec(3, "m", "true tip position, base frame"),
+        "base_q": {"type": "array", "items": {"type": "number"}, "description": "applied base joints (m or rad)"},
+        "tip_position_m": _vec(3, "m", "true tip position, world frame"),
         "tip_quaternion": _vec(4, "", "true tip orientation w, x, y, z")}),
     msg.MessageKind.TRACKER: _obj("cbr.teleop.TrackerMeasurement.json", "tracker measurement, decoded", {
         **_HDR_PROPS, "t_measure_ns": _int("measurement time, ns"),
-        "position_m": _vec(3, "m", "measured tip position, base frame"),
+        "position_m": _vec(3, "m", "measured tip position, world frame"),
         "quaternion": _vec(4, "", "measured orientation w, x, y, z")}),
 }
 _STATUS_SCHEMA = _obj("cbr.teleop.SlaveStatus", "slave status (docs/messages.md); further keys allowed", {
@@ -273,7 +276,7 @@ def _decoded(kind: int, m) -> tuple[dict, tuple | None, int]:
                  "values": m.values}, (m.target_position_m, m.target_quaternion), m.t_send_ns)
     if kind == msg.MessageKind.STATE:
         return ({"seq": m.seq, "t_send_ns": m.t_send_ns, "command_seq": m.command_seq, "n_segments": m.n_segments,
-                 "q_m": m.q_m, "bending_rad": m.bending_rad, "tip_position_m": m.tip_position_m,
+                 "q_m": m.q_m, "bending_rad": m.bending_rad, "base_q": m.base_q, "tip_position_m": m.tip_position_m,
                  "tip_quaternion": m.tip_quaternion}, (m.tip_position_m, m.tip_quaternion), m.t_send_ns)
     return ({"seq": m.seq, "t_send_ns": m.t_send_ns, "t_measure_ns": m.t_measure_ns, "position_m": m.position_m,
              "quaternion": m.quaternion}, (m.position_m, m.quaternion), m.t_measure_ns)

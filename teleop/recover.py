@@ -38,6 +38,7 @@ MAX_CHUNK_BYTES = 256 * 1024 * 1024
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x0B, 0x0C, 0x0F
 _KNOWN_OPS = set(range(0x01, 0x10))
+_MSG = struct.Struct("<HIQQ")
 _PARSE_ERRORS = (McapError, struct.error, ValueError, EOFError, KeyError, IndexError)
 
 
@@ -155,7 +156,8 @@ class RecordScanner:
         if op == _OP_MESSAGE:
             if len(body) < 22:
                 raise ValueError("a message record shorter than its 22-byte header")
-            m = Message.read(_stream(body), len(body))
+            cid, seq, t_log, t_pub = _MSG.unpack_from(body, 0)
+            m = Message(channel_id=cid, log_time=t_log, data=body[22:], publish_time=t_pub, sequence=seq)
             ch = self.channels.get(m.channel_id)
             if ch is None:
                 self.bad_channel_refs += 1

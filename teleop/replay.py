@@ -26,6 +26,7 @@ plant's true tip against the slave's target while following).
 from __future__ import annotations
 
 import fnmatch
+import gc
 import math
 import os
 import queue
@@ -47,10 +48,13 @@ __all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "ReplayOptions", "ReplayPlan", "plan
 
 #: Sleep until this long before a message's deadline, then spin (ns).
 SPIN_NS = 200_000
-#: Messages the reader thread keeps decoded ahead of the replay thread.
-READ_AHEAD = 20_000
+#: Messages the reader thread keeps decoded ahead of the replay thread (about 1.5 s of a session).
+READ_AHEAD = 4096
 #: Largest --rate.
 MAX_RATE = 1000.0
+#: SCHED_FIFO priority of the replay thread (on the loop CPU, below the slave loop's, so a session's slave
+#: on the same machine preempts it); best effort, off with TELEOP_REALTIME=0.
+REPLAY_PRIORITY = 30
 #: A sink: ``sink(key, payload, log_time_ns)``, called after each publish.
 Sink = Callable[[str, bytes, int], None]
 _END = object()
@@ -169,6 +173,31 @@ def _bar(frac: float, t_s: float, total_s: float, rate: float, n: int, paused: b
     return f"\r[{'#' * k}{'-' * (w - k)}] {t_s:7.2f}/{total_s:.2f} s  x{rate:g}  {n} msgs{lp}{state}   "
 
 
+def _replay_thread_setup(priority: int = REPLAY_PRIORITY, freeze: bool = False) -> dict:
+    """The calling thread on the loop CPU at SCHED_FIFO ``priority`` (best effort); ``freeze``: gc.freeze first.
+
+    A thread that sleeps and spins to deadlines is late whenever another process runs on its CPU; on
+    the loop CPU, real-time, the OS wakes it on time.  The reader thread runs there too, one priority
+    lower: it decodes while the replay thread sleeps, and the replay thread preempts it at once (and
+    waits at most one GIL switch interval for it), whereas a reader on a busy CPU could be preempted
+    holding the GIL and stall the replay for the other process's time slice.  zenoh's threads stay off it.
+    """
+    from .clock import _realtime_enabled, _set_fifo, loop_cpu, loop_thread_setup
+
+    applied = loop_thread_setup(realtime=False) if freeze else {}
+    if not _realtime_enabled():
+        return applied
+    cpu = loop_cpu()
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            applied["loop_cpu"] = cpu
+        except OSError:
+            pass
+    applied["loop_scheduler"] = _set_fifo(priority)
+    return applied
+
+
 def _pcts_us(v: list[int]) -> dict:
     if not v:
         return {"n": 0, "p50": None, "p99": None, "max": None}
@@ -198,6 +227,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     read_error: list[str] = []
 
     def reader() -> None:
+        _replay_thread_setup(REPLAY_PRIORITY - 1)
         n_pass = 0
         while not done.is_set():
             fh, sc = open_scanner(plan.path)
@@ -238,6 +268,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
             kb = _Keyboard()
         except (OSError, ValueError, ImportError):
             kb = None
+    rt = _replay_thread_setup(REPLAY_PRIORITY, freeze=True)
     errs: list[int] = []
     n = loops = late = 0
     paused = quit_ = False
@@ -252,6 +283,13 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                     node.wait_matched(t, 0.05, stop)
             else:
                 print(f"teleop replay: no subscriber within {o.wait_subscriber_s:g} s; replaying anyway", file=log)
+        # the read-ahead filled before the clock starts; no cyclic garbage collection while replaying (the
+        # reader's records hold no cycles, and a full collection would stop every thread for milliseconds)
+        t_fill = time.monotonic() + 2.0
+        while q.qsize() < READ_AHEAD - 1 and th.is_alive() and time.monotonic() < t_fill:
+            time.sleep(0.005)
+        gc_was = gc.isenabled()
+        gc.disable()
         publish = node.publish
         mono = time.monotonic_ns
         t_start = mono() + 2_000_000
@@ -318,6 +356,8 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                     sinks.remove(s)
                     print(f"teleop replay: a sink failed and was dropped: {type(exc).__name__}: {exc}", file=log)
     finally:
+        if "gc_was" in locals() and gc_was:
+            gc.enable()
         done.set()
         while True:  # unblock the reader
             try:
@@ -334,7 +374,8 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                 close()
         node.close()
     return {"path": plan.path, "published": dict(node.published), "messages": n, "loops": loops,
-            "late_over_1ms": late, "timing_error_us": _pcts_us(errs), "wall_s": time.monotonic() - t_wall0}
+            "late_over_1ms": late, "timing_error_us": _pcts_us(errs), "wall_s": time.monotonic() - t_wall0,
+            "realtime": rt}
 
 
 # ------------------------------------------------------------------ what-if replay
