@@ -9,14 +9,14 @@ What the scene shows (world = the base URDF's root, m):
   ``nq`` joint values, else its neutral configuration;
 * every backbone of the continuum robot as a tube of its outer diameter (the
   three secondaries of each segment magenta ``COLOR_SECONDARY``, the
-  primaries gold), the base, spacer and end disks (translucent), the true tip
+  primaries yellow), the base, spacer and end disks (translucent), the true tip
   frame (a red/green/blue triad), all from the plant's ``plant/state``: the
   true bending vectors drawn with the circular model on the plant's geometry
   (the plant's tip is the primary's arc, so the drawn tip is the state's tip;
   secondaries of the exact model differ by tens of micrometres);
 * the operator's scaled target pose carried by the slave's ``slave/q_cmd``
   (green sphere and triad) and the tracker's measurement ``plant/tracker``
-  (yellow cube).
+  (cyan cube).
 
 The continuum robot is placed at ``T_world_bds`` (the base's attach frame and
 mount).  The messages' poses are in the world (docs/messages.md); a state whose
@@ -99,10 +99,10 @@ SERVER_START_TIMEOUT_S = 20.0
 #: The secondaries' colour (0xRRGGBB): magenta, a hue nothing else in the scene has.
 COLOR_SECONDARY = 0xFF00FF
 #: The primaries' colour.
-COLOR_PRIMARY = 0xFFB000
-COLOR_DISK = 0x40C8E0
+COLOR_PRIMARY = 0xFFE000
+COLOR_DISK = 0x80B0FF
 COLOR_TARGET = 0x20C040
-COLOR_TRACKER = 0xFFE000
+COLOR_TRACKER = 0x00E0FF
 #: Sides of a backbone tube's cross-section.
 TUBE_SIDES = 10
 #: Points per subsegment along a drawn backbone.
@@ -541,7 +541,9 @@ class RobotScene:
 
     def __init__(self, description: "cbr.robot.RobotDescription", client: MeshcatClient, *,
                  q_base: Sequence[float] | None = None, camera: bool = True):
-        import meshcat
+        with warnings.catch_warnings():  # meshcat imports pyzmq's deprecated zmq.eventloop.ioloop
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import meshcat
         from cbr.base import transform_from_position_rpy
         self.mg, self._MeshData, self._Group = _meshcat_classes()
         self.description = description
