@@ -129,11 +129,11 @@ def plan_replay(path: str | Path, o: ReplayOptions) -> ReplayPlan:
         sel = raw
     t0, t1 = stats.message_start_time, stats.message_end_time
     dur = (t1 - t0) * 1e-9
+    if o.start_s >= dur and dur > 0:
+        raise ConfigError(f"--start {o.start_s}: expected 0 <= start < {dur:.3f} s (the recording's duration)")
     end_s = dur if o.end_s is None else o.end_s
     if not (math.isfinite(end_s) and o.start_s < end_s):
         raise ConfigError(f"--end {end_s}: expected a time after --start {o.start_s} s")
-    if o.start_s >= dur and dur > 0:
-        raise ConfigError(f"--start {o.start_s}: expected 0 <= start < {dur:.3f} s (the recording's duration)")
     counts = {_topic_of(k, prefix): int(stats.channel_message_counts.get(cid, 0)) for cid, k in sel.items()}
     return ReplayPlan(str(path), prefix, sel, t0, t1, (t0 + int(o.start_s * 1e9), t0 + int(min(end_s, dur) * 1e9)),
                       counts)
@@ -384,6 +384,12 @@ def _rms(v: list[float]) -> float:
     return math.sqrt(sum(x * x for x in v) / len(v)) if v else float("nan")
 
 
+def _chain(first, rest):
+    if first is not None:
+        yield first
+    yield from rest
+
+
 def recorded_tracking(path: str | Path) -> dict:
     """The recorded run's figures as the session's :class:`~teleop.session.Monitor` computes them live.
 
@@ -393,16 +399,25 @@ def recorded_tracking(path: str | Path) -> dict:
     {position_m, angle_rad, samples}, ``latency_us`` {p50, p99, n}, ``slave`` {states},
     ``master_span_s`` (s), ``robot_file`` (the recorded one, None if it is not here) and ``calibrated``.
     """
+    import cbr
+
+    from . import DEFAULT_ROBOT_FILE
     from .session import Monitor
     from .transport import Node, make_config, open_session
 
     plan = plan_replay(path, ReplayOptions())
     fh, sc = open_scanner(path)
-    node = Node(open_session(make_config([], [])), plan.prefix, "recorded")
+    node = None
     m_first = m_last = None
     try:
-        mon = Monitor(node)
-        for ch, m in sc.messages():
+        it = sc.messages()
+        first = next(it, None)  # the metadata records come first: the recorded robot
+        md = {m.name: dict(m.metadata) for m in sc.metadata}
+        robot_file = md.get("robot", {}).get("file")
+        robot_file = robot_file if robot_file and Path(robot_file).is_file() else None
+        node = Node(open_session(make_config([], [])), plan.prefix, "recorded")
+        mon = Monitor(node, cbr.load_robot(robot_file or DEFAULT_ROBOT_FILE))
+        for ch, m in _chain(first, it):
             if is_derived_topic(ch.topic):
                 continue
             mon._on(ch.topic, m.data, m.log_time)
@@ -411,7 +426,8 @@ def recorded_tracking(path: str | Path) -> dict:
                 m_last = m.log_time
     finally:
         fh.close()
-        node.close()
+        if node is not None:
+            node.close()
     if sc.stop_reason is not None and not sc.complete:
         raise ConfigError(f"{str(path)!r}: {sc.stop_reason}; `teleop recover` rewrites it")
     if m_first is None:
@@ -419,8 +435,6 @@ def recorded_tracking(path: str | Path) -> dict:
     import numpy as np
 
     lat = np.asarray(mon.latency_ns, dtype=float) / 1e3
-    md = {m.name: dict(m.metadata) for m in sc.metadata}
-    robot_file = md.get("robot", {}).get("file")
     return {"tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),
                              "bending_angle_rad": _rms(mon.err_bend), "samples": len(mon.err_p)},
             "tracking_rms_tracker": {"position_m": _rms(mon.trk_p), "angle_rad": _rms(mon.trk_a),
@@ -428,7 +442,7 @@ def recorded_tracking(path: str | Path) -> dict:
             "latency_us": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
                            "p99": float(np.percentile(lat, 99)) if lat.size else None, "n": int(lat.size)},
             "slave": {"states": mon.states_seen}, "master_span_s": (m_last - m_first) * 1e-9,
-            "robot_file": robot_file if robot_file and Path(robot_file).is_file() else None,
+            "robot_file": robot_file,
             "calibrated": md.get("session", {}).get("uncalibrated", "False") != "True"}
 
 
