@@ -45,6 +45,8 @@ def add_calibrate_command(sub) -> None:
     p.add_argument("--source", choices=("auto", "tracker", "plant_state"), default="auto",
                    help="measured bends: the tracker's tip (one segment) or the plant's true bends (simulation); "
                         "auto: tracker for one segment, plant_state otherwise (flagged)")
+    p.add_argument("--desired", choices=("applied", "commanded"), default="applied",
+                   help="desired bend from the actuation reached at the measurement (default) or the slave's command")
     p.add_argument("--robust", action="store_true", help="robust fit against outliers (scipy least_squares loss)")
     p.add_argument("--loss", choices=("huber", "soft_l1"), default="huber", help="robust loss (default huber)")
     p.add_argument("--confidence", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
@@ -308,7 +310,7 @@ def _cmd_calibrate(args) -> int:
                 raise ParameterError("FILE.mcap", f, "an existing recording")
         robot = load_robot(args.robot) if args.robot else None
         try:
-            rec, desc = read_calibration_samples(args.files, robot, args.source, progress)
+            rec, desc = read_calibration_samples(args.files, robot, args.source, args.desired, progress)
         finally:
             progress.close()
         K = rec.n_segments

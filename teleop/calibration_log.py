@@ -3,14 +3,19 @@
 Reads what ``teleop session --record`` / ``teleop record`` wrote (docs/messages.md) with the strict
 decoders of :mod:`teleop.messages`; the fit itself is :mod:`cbr.calibration` (``cbr calibrate``).
 
-One sample per **tracker** measurement (``plant/tracker``, 60 Hz):
+One sample per **tracker** measurement (``plant/tracker``, 60 Hz), matched to the plant's state of
+the same tick (the ``plant/state`` sent between the tick's start, the tracker's ``t_measure_ns``, and
+the tracker's own send time: the plant sends the state first):
 
-* the plant's state of the same tick (``plant/state``, the first one sent at or after the tracker's
-  ``t_measure_ns``, within ``MATCH_TOLERANCE_NS``) names the command it applied (``command_seq``);
-* **desired** bend of segment k: the Eq. (36) bend ``|pinv(J_q36,k) q_own,k|`` of that command's
-  own actuation (``slave/q_cmd`` with that sequence number; segment k's q minus the geometric
-  pass-through of the proximal bends), i.e. the paper's desired value whatever calibration the
-  recording's controller used (:mod:`cbr.calibration`);
+* **desired** bend of segment k: the Eq. (36) bend ``|pinv(J_q36,k) q_own,k|`` of the segment's own
+  actuation (its q minus the geometric pass-through of the proximal bends): the paper's desired value
+  (Fig. 12), whatever calibration the recording's controller used (:mod:`cbr.calibration`).  Which q:
+  by default (``desired="applied"``) the actuation the actuators had **reached** at the measurement
+  (the state's ``q_m``, what actuator encoders read), as the paper positioned the actuators and took
+  a picture of the robot at rest.  ``desired="commanded"`` takes the slave's command that state
+  applied (``slave/q_cmd`` with its ``command_seq``) instead; it differs by the actuators' lag (rate
+  limits; a plant stalled on a loaded machine lags its commands by tens of ms), which is no
+  calibration, so it suits recordings whose actuators were at rest;
 * **measured** bend: the tracker's tip orientation brought into the robot's base disk frame (BDS),
   ``theta = acos(z_b . z_tip)``.  The BDS's orientation in the world at that tick is the base's
   forward kinematics at its recorded joints; it is taken from the same state as
@@ -23,12 +28,12 @@ result and by ``cbr calibrate``); ``source="tracker"`` refuses.  The pass-throug
 segments uses the same true bends.
 
 Rejected and counted (``RecordingSamples.skipped``): payloads that do not decode (by reason),
-tracker samples without a matching state or command (``unmatched``).
+tracker samples without a matching state or command (``unmatched``, e.g. lost by the logger).
 
-Reading is a single pass over the file's chunks with the record headers parsed here (the
-``mcap`` library's per-message objects cost ~10 us each; a 60 s trial has ~200 k messages): only the
-three topics used are sliced out, and only the states and commands matched to a tracker sample are
-decoded.  ``progress(fraction)`` is called as the file is read.
+Reading is a single pass over the file's records parsed here (the ``mcap`` library's per-record
+objects cost ~10 us each; a 60 s trial has ~240 k messages and ~18 k message-index records): chunks
+are decompressed and only the topics used are sliced out; only the states (and commands) matched to a
+tracker sample are decoded.  A truncated file is read as far as it goes.  ``progress(fraction)`` is called as the file is read.
 """
 
 from __future__ import annotations
@@ -50,16 +55,19 @@ from .geometry import matmul3, matrix_from_quat, transpose3
 from .transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER
 
 __all__ = ["SegmentSamples", "RecordingSamples", "read_calibration_samples", "robot_from_recording",
-           "MATCH_TOLERANCE_NS", "SOURCES"]
+           "SOURCES", "DESIRED"]
 
-#: A tracker sample and the plant state of its tick are sent within this of each other (ns).
-MATCH_TOLERANCE_NS = 5_000_000
 SOURCES = ("auto", "tracker", "plant_state")
+#: "applied": the actuation the actuators had reached (the state's q_m); "commanded": the slave's q_cmd.
+DESIRED = ("applied", "commanded")
 
+_MAGIC = b"\x89MCAP0\r\n"
 _REC = struct.Struct("<BQ")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")
 _CHAN = struct.Struct("<HHI")
-_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x04, 0x05, 0x06
+_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x04, 0x05, 0x06, 0x0C
 
 
 @dataclass
@@ -143,35 +151,60 @@ class _Scan:
                 self.channel(cid, bytes(buf[body + 8:body + 8 + tl]).decode("utf-8", "replace"))
 
 
-def _scan_file(path: Path, wanted: tuple[str, ...], progress: Callable[[float], None] | None) -> _Scan:
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Message, Metadata
-    from mcap.stream_reader import StreamReader
+def _string(buf, off: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, off)
+    return bytes(buf[off + 4:off + 4 + n]).decode("utf-8", "replace"), off + 4 + n
 
+
+def _scan_file(path: Path, wanted: tuple[str, ...], progress: Callable[[float], None] | None) -> _Scan:
+    """One pass over the file's top-level records (the MCAP format: magic, then opcode u8, length u64,
+    body): chunks are decompressed and sliced, message indexes and the summary skipped unparsed.  A
+    record running past the end (a truncated file) ends the scan with what was read."""
     sc = _Scan(wanted)
     try:
-        size = max(1, path.stat().st_size)
-        with path.open("rb") as fh:
-            try:
-                for rec in StreamReader(fh, skip_magic=False, emit_chunks=True).records:
-                    if isinstance(rec, Chunk):
-                        sc.records(_decompress(rec.compression, rec.data, rec.uncompressed_size))
-                        if progress is not None:
-                            progress(min(1.0, fh.tell() / size))
-                    elif isinstance(rec, Channel):
-                        sc.channel(rec.id, rec.topic)
-                    elif isinstance(rec, Message):
-                        t = sc.channels.get(rec.channel_id)
-                        if t is not None:
-                            sc.out[t].append((rec.sequence, rec.publish_time, rec.data))
-                    elif isinstance(rec, Metadata):
-                        sc.metadata[rec.name] = dict(rec.metadata)
-            except (McapError, struct.error, EOFError, ValueError) as exc:
-                if not sc.channels:
-                    raise ConfigError(f"{str(path)!r}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
-                # a truncated tail (a killed logger): use what was read
+        buf = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{str(path)!r}: {exc.strerror}") from None
+    if buf[:8] != _MAGIC:
+        raise ConfigError(f"{str(path)!r}: not an MCAP file (no MCAP magic)")
+    off, n = 8, len(buf)
+    step = max(1, n // 100)
+    next_progress = step
+    try:
+        while off + 9 <= n:
+            op, ln = _REC.unpack_from(buf, off)
+            body, end = off + 9, off + 9 + ln
+            if end > n:
+                break  # truncated
+            if op == _OP_CHUNK:
+                # message_start u64, message_end u64, uncompressed_size u64, crc u32, compression, records
+                size = _U64.unpack_from(buf, body + 16)[0]
+                comp, o = _string(buf, body + 28)
+                (rl,) = _U64.unpack_from(buf, o)
+                sc.records(_decompress(comp, buf[o + 8:o + 8 + rl], size))
+            elif op in (_OP_CHANNEL, _OP_MESSAGE):
+                sc.records(buf[off:end])
+            elif op == _OP_METADATA:
+                name, o = _string(buf, body)
+                o += 4  # byte length of the map
+                md = {}
+                while o < end:
+                    k, o = _string(buf, o)
+                    v, o = _string(buf, o)
+                    md[k] = v
+                sc.metadata[name] = md
+            elif op == _OP_FOOTER:
+                break
+            off = end
+            if progress is not None and off >= next_progress:
+                progress(min(1.0, off / n))
+                next_progress = off + step
+    except (struct.error, ValueError, EOFError) as exc:
+        if not sc.channels:
+            raise ConfigError(f"{str(path)!r}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+        # a corrupt tail: use what was read
+    if not sc.channels:
+        raise ConfigError(f"{str(path)!r}: not a readable MCAP file (no channel found)")
     if progress is not None:
         progress(1.0)
     return sc
@@ -197,7 +230,7 @@ def _skip(skipped: dict, key: str, n: int = 1) -> None:
 
 
 def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = None, source: str = "auto",
-                             progress: Callable[[str, float], None] | None = None) -> tuple[RecordingSamples, cbr.robot.RobotDescription]:
+                             desired: str = "applied", progress: Callable[[str, float], None] | None = None) -> tuple[RecordingSamples, cbr.robot.RobotDescription]:
     """Read every recording of ``paths`` (one robot) into per-segment samples (module docstring).
 
     ``robot``: the description giving each segment's pitch radius and angular positions (default: the
@@ -207,6 +240,8 @@ def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = N
     """
     if source not in SOURCES:
         raise ConfigError(f"source {source!r}: expected one of {', '.join(SOURCES)}")
+    if desired not in DESIRED:
+        raise ConfigError(f"desired {desired!r}: expected one of {', '.join(DESIRED)}")
     paths = [str(p) for p in paths]
     if not paths:
         raise ConfigError("no recording given")
@@ -219,7 +254,7 @@ def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = N
     duration = 0.0
     t_offset = 0.0
     for path in paths:
-        sc = _scan_file(Path(path), (TOPIC_TRACKER, TOPIC_STATE, TOPIC_Q_CMD),
+        sc = _scan_file(Path(path), (TOPIC_TRACKER, TOPIC_STATE) + ((TOPIC_Q_CMD,) if desired == "commanded" else ()),
                         None if progress is None else (lambda f, p=path: progress(p, f)))
         if len(sc.prefixes) > 1:
             raise ConfigError(f"{path!r}: holds several robots ({', '.join(sorted(sc.prefixes))}); one per recording")
@@ -242,10 +277,10 @@ def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = N
         used_source = src
         if not sc.out[TOPIC_TRACKER]:
             raise ConfigError(f"{path!r}: no tracker data (topic .../{TOPIC_TRACKER}): nothing measured to fit")
-        if not sc.out[TOPIC_STATE] or not sc.out[TOPIC_Q_CMD]:
-            missing = TOPIC_STATE if not sc.out[TOPIC_STATE] else TOPIC_Q_CMD
-            raise ConfigError(f"{path!r}: no .../{missing} messages: cannot match the tracker to commands")
-        rows = _samples(sc, robot, src, skipped)
+        for t in sc.wanted:
+            if not sc.out[t]:
+                raise ConfigError(f"{path!r}: no .../{t} messages: cannot match the tracker to the actuation")
+        rows = _samples(sc, robot, src, desired, skipped)
         n_tracker += len(sc.out[TOPIC_TRACKER])
         if per_seg is None:
             per_seg = [[[], [], []] for _ in range(K)]
@@ -266,7 +301,7 @@ def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = N
                             first_meta, duration), robot
 
 
-def _samples(sc: _Scan, robot, src: str, skipped: dict) -> list[tuple[float, list[float], list[float]]]:
+def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tuple[float, list[float], list[float]]]:
     """(t_s, desired bends (K,), measured bends (K,)) per matched tracker sample."""
     K = len(robot.segments)
     circ = robot.build("circular", plant=True)
@@ -276,7 +311,7 @@ def _samples(sc: _Scan, robot, src: str, skipped: dict) -> list[tuple[float, lis
     st_pub = np.fromiter((p for _, p, _ in states), dtype=np.int64, count=len(states))
     order = np.argsort(st_pub, kind="stable")
     st_pub = st_pub[order]
-    cmd_by_seq = {seq: data for seq, _, data in sc.out[TOPIC_Q_CMD]}  # MCAP sequence = seq (low 32 bits)
+    cmd_by_seq = {seq: data for seq, _, data in sc.out.get(TOPIC_Q_CMD, ())}  # MCAP sequence = seq (low 32 bits)
     rows = []
     for _, _, data in sc.out[TOPIC_TRACKER]:
         try:
@@ -284,8 +319,9 @@ def _samples(sc: _Scan, robot, src: str, skipped: dict) -> list[tuple[float, lis
         except DecodeError as e:
             _skip(skipped, f"invalid_tracker_{e.reason}")
             continue
+        # the state of the same tick: sent after the tick started (t_measure) and before this measurement
         i = int(np.searchsorted(st_pub, m.t_measure_ns, side="left"))
-        if i >= len(st_pub) or st_pub[i] - m.t_measure_ns > MATCH_TOLERANCE_NS:
+        if i >= len(st_pub) or st_pub[i] > m.t_send_ns:
             _skip(skipped, "unmatched")
             continue
         try:
@@ -295,22 +331,25 @@ def _samples(sc: _Scan, robot, src: str, skipped: dict) -> list[tuple[float, lis
             continue
         if s.n_segments != K:
             raise ConfigError(f"the recording's plant has {s.n_segments} segments, the robot description {K}")
-        cdata = cmd_by_seq.get(s.command_seq & 0xFFFFFFFF)
-        if cdata is None:
-            _skip(skipped, "unmatched")
-            continue
-        try:
-            c = msg.decode_command(cdata)
-        except DecodeError as e:
-            _skip(skipped, f"invalid_command_{e.reason}")
-            continue
-        if len(c.values) != 3 * K or c.seq != s.command_seq:
-            _skip(skipped, "unmatched")
-            continue
+        if desired == "applied":
+            q = s.q_m
+        else:
+            cdata = cmd_by_seq.get(s.command_seq & 0xFFFFFFFF)
+            c = None
+            if cdata is not None:
+                try:
+                    c = msg.decode_command(cdata)
+                except DecodeError as e:
+                    _skip(skipped, f"invalid_command_{e.reason}")
+                    continue
+            if c is None or len(c.values) != 3 * K or c.seq != s.command_seq:
+                _skip(skipped, "unmatched")
+                continue
+            q = c.values
         b = s.bending_rad
         des = []
         for k in range(K):
-            own = np.asarray(c.values[3 * k:3 * k + 3], dtype=float)
+            own = np.asarray(q[3 * k:3 * k + 3], dtype=float)
             for j in range(k):  # pass-through of the proximal segments' (true) bends
                 own += xy[k][:, 0] * b[2 * j] - xy[k][:, 1] * b[2 * j + 1]
             u, v = P[k] @ own
