@@ -1,0 +1,419 @@
+"""Online compensation of a tip wrench by shape restoration (issue 10; paper Sec. 5, Eqs. 40-41).
+
+One step: the commanded actuation ``q_cmd`` (3,) m -> the unloaded state it
+commands (:class:`ActuationModel`) -> the lengths that restore that state's tip
+orientation (Eq. 40, alpha and delta held) or tip position (Eq. 41 with both
+coordinates, ``position-exact``) under the estimated wrench (SPS of the
+commanded bending plane) -> the command ``q`` that realises those lengths.  Each
+restoration is warm-started from the previous step's (a trajectory), with a
+cold :func:`cbr.loads.restore` as fallback.  Errors are typed
+(:class:`CompensationError` carries the command and the wrench): the caller
+keeps its last safe command.
+
+The actuation model
+-------------------
+``q`` is the controller's command: its differential part (what the circular
+model's ``q = kappa Jq b`` spans) divided by the calibration ``kappa`` is the
+differential part of the true lengths, and the actuation unit resolves the
+redundancy as mode 1 (primary force-free, as the plant's exact model does) for
+the bend this gives; a commanded common mode adds to that:
+
+    L_i = L + q_i / kappa + c(b),   c(b) = mean_i q_exact,i(b)   (mode 1),
+
+with ``b`` the bend whose exact mode-1 ``q`` has the differential part of
+``q / kappa``.  Unloaded and with a circular command (zero common mode) this is
+the plant's exact robot; :meth:`ActuationModel.command` inverts it.  The
+common mode matters under load: the inextensible model's forces and shape
+depend on it (about 0.0035 deg of alpha per micrometre at 30 deg).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import loads as _L
+from .circular import STANDARD_ANGULAR_POSITIONS_RAD
+from .errors import CbrError, ConvergenceError, ParameterError
+from .loads import LoadedSubsegment, PlanarWrench
+from .params import Resolution, SubsegmentGeometry, mode1
+from .subsegment import SubsegmentSolution, solve_subsegment
+
+__all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "CompensationError", "COMPENSATION_TARGETS",
+           "STRAIGHT_RAD"]
+
+#: 'orientation' (Eq. 40) or 'position' (Eq. 41, both in-plane tip coordinates, loads.restore's position-exact).
+COMPENSATION_TARGETS = ("orientation", "position")
+#: Bends below this (rad) are straight: no bending plane, no loaded model.
+STRAIGHT_RAD = 1e-4
+_BEND_ITER = 20
+#: Commands remembered by ActuationModel.command for lengths() look-ups, and the match tolerance (m).
+_RECENT = 8
+_SAME_COMMAND_M = 1e-12
+#: The quasi-Newton's inverse Jacobian is measured again when the bend moved this far (rad).
+_JACOBIAN_REFRESH_RAD = math.radians(3.0)
+_SIGMA = np.asarray(STANDARD_ANGULAR_POSITIONS_RAD)
+
+
+class CompensationError(CbrError):
+    """A compensation step failed; hold the last safe command.
+
+    ``q_cmd_m`` (3,), ``wrench``, ``target``, ``cause`` (the library error behind it).
+    """
+
+    def __init__(self, message: str, q_cmd_m, wrench: PlanarWrench | None, target: str, cause: Exception | None):
+        self.q_cmd_m = tuple(float(v) for v in np.ravel(q_cmd_m))
+        self.wrench, self.target, self.cause = wrench, target, cause
+        super().__init__(f"{message} (target {target}, q_cmd = {np.round(np.array(self.q_cmd_m) * 1e3, 6).tolist()} mm, "
+                         f"wrench {wrench})" + (f": {cause}" if cause is not None else ""))
+
+
+def _circ_inverse(q_own, r: float) -> tuple[float, float]:
+    """Bending vector (theta_x, theta_y) of the circular model (kappa = 1) from q (3,); ignores the common mode."""
+    tx = -2.0 / (3.0 * r) * float(np.sum(q_own * np.cos(_SIGMA)))
+    ty = 2.0 / (3.0 * r) * float(np.sum(q_own * np.sin(_SIGMA)))
+    return tx, ty
+
+
+class ActuationModel:
+    """Command q (3,) m <-> true secondary lengths (3,) m of one subsegment (module docstring).
+
+    ``kappa``: the calibration dividing the differential command; the secondaries
+    at the standard angular positions 0, 120, 240 deg; ``tol_rad``: the bend's quasi-Newton
+    stops when its next correction is below this (the result is refined by it, see :meth:`bend`).
+    """
+
+    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, tol_rad: float = 1e-4):
+        self.geometry = geometry or SubsegmentGeometry()
+        t = float(tol_rad)
+        if not (math.isfinite(t) and 0.0 < t <= 1e-2):
+            raise ParameterError("tol_rad", tol_rad, "a bend tolerance in (0, 0.01] rad")
+        self.tol_rad = t
+        k = float(kappa)
+        if not (math.isfinite(k) and 0.0 < k <= 10.0):
+            raise ParameterError("kappa", kappa, "a calibration 0 < kappa <= 10")
+        self.kappa = k
+        self._res = mode1()
+        self._warm: SubsegmentSolution | None = None
+        self._recent: list = []  # (command, lengths) of the last few command() calls
+        self._cache: dict = {}  # per key: (q_own, bend, inverse Jacobian, bend where it was measured)
+
+    def bend(self, q_own_m, warm: SubsegmentSolution | None = None, key: str = "") -> "Bend":
+        """The unloaded mode-1 bend whose exact q has the differential part of ``q_own_m`` (3,) m.
+
+        Quasi-Newton on the bend b (Broyden's update of the inverse Jacobian, kept between
+        calls per ``key``, so that a caller's sequence of nearby commands predicts well).
+        It stops once the next correction is below ``tol_rad`` and returns the solution of
+        the last exact solve with the bend and the common mode refined by that correction
+        (their error is then second order: about 1e-8 rad for a 1e-5 rad correction).
+        Along a trajectory: one exact solve per call.
+        """
+        q = np.asarray(q_own_m, float)
+        g = self.geometry
+        r = g.pitch_radius_m
+        c0 = np.array(_circ_inverse(q, r))
+        if math.hypot(c0[0], c0[1]) < STRAIGHT_RAD:
+            raise ParameterError("q_m", tuple(q), f"a bent configuration (bend >= {STRAIGHT_RAD:g} rad); the "
+                                 "straight segment has no bending plane for the loaded model")
+        warm = warm if warm is not None else self._warm
+        cache = self._cache.get(key)
+        if cache is not None:
+            q_prev, b_prev, H, b_jac, gc = cache
+            b = b_prev + H @ np.array(_circ_inverse(q - q_prev, r))
+        else:
+            b, H, b_jac, gc = c0, np.eye(2), None, None
+        H = H.copy()
+        e_old = b_old = None
+        sol = None
+        for it in range(_BEND_ITER):
+            a = math.hypot(b[0], b[1])
+            if a < STRAIGHT_RAD:
+                raise ParameterError("q_m", tuple(q), f"a bent configuration (bend >= {STRAIGHT_RAD:g} rad)")
+            try:
+                sol = solve_subsegment(a, math.atan2(b[1], b[0]), g, self._res, warm_start=warm)
+            except ConvergenceError:
+                if warm is None:
+                    raise
+                sol = solve_subsegment(a, math.atan2(b[1], b[0]), g, self._res)
+            warm = sol
+            e = np.array(_circ_inverse(q - (sol.length_m[:3] - g.length_m), r))
+            if e_old is not None:
+                s_, y = b - b_old, e - e_old
+                yy = float(y @ y)
+                if yy > 0.0:
+                    H += np.outer(-s_ - H @ y, y) / yy
+            if gc is None or b_jac is None or float(np.hypot(*(b - b_jac))) > _JACOBIAN_REFRESH_RAD:
+                H, gc = self._inverse_jacobian(b, sol)
+                b_jac = b.copy()
+            step = H @ e
+            if math.hypot(step[0], step[1]) < self.tol_rad:
+                break
+            e_old, b_old = e, b
+            b = b + step
+        else:
+            raise ConvergenceError("actuation model: the bend for this command did not converge",
+                                   float(math.hypot(e[0], e[1])), _BEND_ITER, sol.alpha_rad if sol else None)
+        common = float(np.mean(sol.length_m[:3])) - g.length_m
+        b_ref = b + step
+        self._warm = sol
+        self._cache[key] = (q.copy(), b_ref.copy(), H, b_jac, gc)
+        return Bend(sol, b_ref, common + float(gc @ step))
+
+    def _inverse_jacobian(self, b, sol) -> tuple[np.ndarray, np.ndarray]:
+        """-(d e / d b)^-1 (2, 2) and the gradient of the common mode d c / d b (2,) m/rad, by
+        central differences (four exact solves; refreshed when the bend moved a few degrees)."""
+        g = self.geometry
+        J = np.zeros((2, 2))
+        gc = np.zeros(2)
+        h = 1e-6
+        for k in range(2):
+            cols, cm = [], []
+            for sgn in (1.0, -1.0):
+                bb = b.copy()
+                bb[k] += sgn * h
+                sk = solve_subsegment(math.hypot(bb[0], bb[1]), math.atan2(bb[1], bb[0]), g, self._res, warm_start=sol)
+                cols.append(np.array(_circ_inverse(sk.length_m[:3] - g.length_m, g.pitch_radius_m)))
+                cm.append(float(np.mean(sk.length_m[:3])))
+            J[:, k] = (cols[0] - cols[1]) / (2 * h)  # d c(q_exact(b)) / d b; e = c(q) - c(q_exact(b))
+            gc[k] = (cm[0] - cm[1]) / (2 * h)
+        return np.linalg.inv(J), gc
+
+    def unloaded(self, q_m, warm: SubsegmentSolution | None = None) -> "Bend":
+        """The unloaded state for the command ``q_m`` (3,) m: a :class:`Bend` with its true ``lengths_m``."""
+        q = _check3("q_m", q_m) / self.kappa
+        bd = self.bend(q, warm, "unloaded")
+        return bd.with_lengths(self.geometry.length_m + q + bd.common_m)
+
+    def lengths(self, q_m) -> np.ndarray:
+        """True secondary lengths (3,) m for the command ``q_m`` (3,) m.
+
+        A command that :meth:`command` produced recently (within 1e-12 m) is looked up, not solved.
+        """
+        q = _check3("q_m", q_m)
+        for qc, Lc in self._recent:
+            if float(np.abs(qc - q).max()) <= _SAME_COMMAND_M:
+                return Lc + (q - qc) / self.kappa
+        bd = self.bend(q / self.kappa, None, "lengths")
+        return self.geometry.length_m + q / self.kappa + bd.common_m
+
+    def command(self, lengths_m, warm: SubsegmentSolution | None = None) -> np.ndarray:
+        """The command q (3,) m that realises the secondary lengths ``lengths_m`` (3,) m."""
+        Ls = _L._check_lengths(lengths_m)
+        q_own = Ls - self.geometry.length_m
+        bd = self.bend(q_own, warm, "command")
+        q = self.kappa * (q_own - bd.common_m)
+        self._recent = [(q, Ls.copy())] + self._recent[:_RECENT - 1]
+        return q
+
+
+@dataclass(frozen=True)
+class Bend:
+    """An unloaded mode-1 state of the actuation model.
+
+    ``solution``: the exact solve nearest to it (its bend differs from ``bend_rad`` by at most
+    the model's ``tol_rad``); ``bend_rad`` (2,): the bending vector (theta_x, theta_y), refined;
+    ``common_m``: the mean of the exact q at that bend; ``lengths_m`` (3,): the true lengths
+    (set by :meth:`ActuationModel.unloaded`).
+    """
+
+    solution: SubsegmentSolution
+    bend_rad: np.ndarray
+    common_m: float
+    lengths_m: np.ndarray | None = None
+
+    @property
+    def alpha_rad(self) -> float:
+        return float(math.hypot(self.bend_rad[0], self.bend_rad[1]))
+
+    @property
+    def delta_rad(self) -> float:
+        return float(math.atan2(self.bend_rad[1], self.bend_rad[0]))
+
+    @property
+    def tip_position_sps_m(self) -> np.ndarray:
+        """(3,) the primary's tip in SPS: an arc of length L and angle alpha (mode 1 is exactly circular)."""
+        a, L = self.alpha_rad, self.solution.length_m[3]
+        return np.array([L * math.sin(a) / a, -L * (1.0 - math.cos(a)) / a, 0.0])
+
+    def with_lengths(self, lengths_m) -> "Bend":
+        return Bend(self.solution, self.bend_rad, self.common_m, np.asarray(lengths_m, float))
+
+
+def _rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarWrench:
+    """An in-plane wrench in SPS(delta_from) as the in-plane part in SPS(delta_to) (through BDS)."""
+    d = delta_to - delta_from
+    # SPS axes: x_s = z_b for every delta; y_s = -x_1(delta), z_s = -y_1(delta): a rotation of y_s, z_s about z_b
+    fy_to = w.force_n[1] * math.cos(d)
+    m_to = w.moment_nm * math.cos(d)
+    return PlanarWrench((w.force_n[0], fy_to), m_to)
+
+
+def _check3(name, v) -> np.ndarray:
+    a = np.asarray(v, float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ParameterError(name, v, "3 finite values in m (secondaries 1, 2, 3)")
+    return a
+
+
+@dataclass
+class _TargetProblem(_L._Problem):
+    """A restoration with alpha and delta free and held by target rows (so that a warm start is the
+    previous solution itself, a valid point, whatever the new targets): the interface of
+    :class:`cbr.loads._Problem` with extra rows after ``rows``: ``sum_i L_i - sum_lengths_m``
+    (if not None), ``alpha - alpha_rad`` (if not None) and ``delta - delta_rad``.
+    """
+
+    sum_lengths_m: float | None = None
+    alpha_rad: float | None = None
+    delta_rad: float = 0.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        extra = ([self.geom.length_m] if self.sum_lengths_m is not None else []) + \
+            ([1.0] if self.alpha_rad is not None else []) + [1.0]
+        self.rs = np.append(self.rs, extra)
+
+    def residual(self, u, jacobian=True):
+        rows, J = _L._evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
+        self.last = (np.array(u, float), self.turn_base, rows)
+        self.base_curvature = _L._base_curvature(u, rows, J, self.geom) if J is not None else None
+        extra, Jx = [], []
+        if self.sum_lengths_m is not None:
+            extra.append(rows[11] + rows[12] + rows[13] - self.sum_lengths_m)
+            if J is not None:
+                Jx.append(J[11] + J[12] + J[13])
+        for col, value in ((_L._C_A, self.alpha_rad), (_L._C_D, self.delta_rad)):
+            if value is None:
+                continue
+            extra.append(float(u[col]) - value)
+            if J is not None:
+                e = np.zeros(14)
+                e[col] = 1.0
+                Jx.append(e)
+        c = np.append(rows[self.ri] - self.targets, extra) / self.rs
+        if not np.all(np.isfinite(c)):
+            return None, None
+        if J is None:
+            return c, None
+        Jr = np.vstack([J[self.ri]] + Jx)
+        Js = Jr[:, self.ci] * self.cs[None, :] / self.rs[:, None]
+        if not np.all(np.isfinite(Js)):
+            return None, None
+        return c, Js
+
+
+@dataclass(frozen=True)
+class CompensationResult:
+    """One compensation step.  SI units."""
+
+    q_m: np.ndarray  #: (3,) corrected command
+    delta_q_m: np.ndarray  #: (3,) q_m - q_cmd
+    target: str
+    unloaded: "Bend"  #: the state q_cmd commands without load (the restoration's target)
+    restored: LoadedSubsegment  #: the equilibrium under the wrench with the restored lengths
+    lengths_m: np.ndarray  #: (3,) restored secondary lengths
+    warm: bool  #: the restoration was warm-started from the previous step
+
+    @property
+    def iterations(self) -> int:
+        return self.restored.iterations
+
+
+class Compensator:
+    """Shape restoration of one subsegment, step by step along a trajectory.
+
+    ``actuation``: the controller's :class:`ActuationModel` (its kappa); ``target``:
+    'orientation' | 'position'.  The orientation target leaves one redundancy (the
+    lengths' common mode, i.e. the pretension): by default the sum of the secondary
+    lengths is held at the unloaded one (a square Newton solve, 2-3 iterations warm);
+    ``resolution`` instead resolves it by Eq. (23) (the paper's way; a null-space SQP,
+    slower).  The position target (both in-plane tip coordinates, alpha free) has none.
+    """
+
+    def __init__(self, actuation: ActuationModel, target: str = "orientation", resolution: Resolution | None = None):
+        if target not in COMPENSATION_TARGETS:
+            raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
+        self.actuation = actuation
+        self.geometry = actuation.geometry
+        self.target = target
+        self.resolution = resolution
+        self.prev: CompensationResult | None = None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def _problem(self, bd: "Bend", wrench: PlanarWrench, turn):
+        g = self.geometry
+        rows = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,)
+        cols = tuple(range(14))
+        if self.target == "orientation":
+            if self.resolution is None:
+                return _TargetProblem(g, turn, wrench, rows, cols, np.zeros(len(rows)),
+                                      sum_lengths_m=float(np.sum(bd.lengths_m)), alpha_rad=bd.alpha_rad,
+                                      delta_rad=bd.delta_rad)
+            return _TargetProblem(g, turn, wrench, rows, cols, np.zeros(len(rows)), self.resolution,
+                                  alpha_rad=bd.alpha_rad, delta_rad=bd.delta_rad)
+        rows = rows + (_L._R_TX, _L._R_TY)
+        targets = np.zeros(len(rows))
+        targets[-2:] = bd.tip_position_sps_m[:2]
+        return _TargetProblem(g, turn, wrench, rows, cols, targets, delta_rad=bd.delta_rad)
+
+    def _restore(self, bd: "Bend", wrench: PlanarWrench) -> tuple[LoadedSubsegment, bool]:
+        """The restored equilibrium: from the previous step's (a valid point; the new targets are
+        rows), else from the unloaded loads with the load applied at once or in growing fractions
+        (:func:`cbr.loads._continuation`)."""
+        prev = self.prev
+        err: Exception | None = None
+        for warm in ((True, False) if prev is not None else (False,)):
+            if warm:
+                u0, turn = prev.restored.as_vector(), prev.restored.turn_base
+            else:
+                u0, turn = _L._u_from_unloaded(bd.solution), tuple(bool(v) for v in bd.solution.turning)
+            try:
+                if warm:
+                    prob = self._problem(bd, wrench, turn)
+                    u, it, resid, lam = _L._solve(prob, u0)
+                else:
+                    prob, u, it, resid, lam = _L._continuation(lambda sc: self._problem(bd, wrench.scaled(sc), turn),
+                                                               u0, wrench)
+                if float(np.abs(u[[_L._C_A, _L._C_D]] - u0[[_L._C_A, _L._C_D]]).max()) > _L.MAX_ANGLE_STEP_RAD:
+                    err = ConvergenceError("restoration jumped to another branch", resid, it, float(u[_L._C_A]))
+                    continue
+                return _L._build(prob, u, it, resid, lam), warm
+            except (ConvergenceError, ZeroDivisionError) as exc:  # ZeroDivisionError: see cbr.estimation._residual
+                err = exc
+        if isinstance(err, ConvergenceError):
+            raise err
+        raise ConvergenceError("restoration met a singular partial (turning point on a base)",
+                               math.nan, 0, bd.alpha_rad) from err
+
+    def step(self, q_cmd_m, wrench: PlanarWrench, wrench_delta_rad: float | None = None) -> CompensationResult:
+        """Corrected command for ``q_cmd_m`` (3,) m under ``wrench``.
+
+        ``wrench`` is in the SPS of the commanded bending plane, or, with ``wrench_delta_rad``,
+        in the SPS of that plane (e.g. an estimate's): it is then carried into the commanded
+        plane through BDS (the force's component normal to the commanded plane is dropped).
+        Raises CompensationError (any failure; ``cause`` says which), ParameterError for bad input.
+        """
+        q_cmd = _check3("q_cmd_m", q_cmd_m)
+        if not isinstance(wrench, PlanarWrench):
+            raise ParameterError("wrench", wrench, "a cbr.loads.PlanarWrench")
+        try:
+            warm = self.prev.unloaded.solution if self.prev is not None else None
+            bd = self.actuation.unloaded(q_cmd, warm)
+            if wrench_delta_rad is not None:
+                wrench = _rotate_plane(wrench, float(wrench_delta_rad), bd.delta_rad)
+            restored, was_warm = self._restore(bd, wrench)
+            Lr = restored.length_m[:3].copy()
+            q = self.actuation.command(Lr, bd.solution)
+        except ParameterError:
+            raise
+        except CbrError as exc:
+            raise CompensationError("compensation step failed", q_cmd, wrench, self.target, exc) from exc
+        if not np.all(np.isfinite(q)):
+            raise CompensationError("non-finite corrected command", q_cmd, wrench, self.target, None)
+        res = CompensationResult(q, q - q_cmd, self.target, bd, restored, Lr, was_warm)
+        self.prev = res
+        return res
