@@ -8,7 +8,7 @@ registering a factory in ``DEVICES``.
 
 Adapters here:
 
-* ``circle`` / ``figure8`` (:class:`ScriptedDevice`): paths defined in the
+* ``circle`` / ``figure8`` / ``sweep`` (:class:`ScriptedDevice`): paths defined in the
   robot's bending space and mapped back through the slave's default
   registration and scaling (device = tip / scale, orientation = tip's), so
   that the operator's scaled target is *reachable* (a 2-DoF segment cannot
@@ -52,6 +52,9 @@ MASTER_RATE_HZ = 500.0
 #: Wait this long at most for a subscriber (the slave) before streaming.
 MATCH_TIMEOUT_S = 10.0
 RAMP_S = 1.0
+#: Scripted paths; ``sweep`` takes its bend 0 .. amplitude .. 0 once every SWEEP_PERIOD_FACTOR circle periods.
+SCRIPTED = ("circle", "figure8", "sweep")
+SWEEP_PERIOD_FACTOR = 0.75
 CIRCLE_AMPLITUDE_RAD = math.radians(25.0)
 CIRCLE_PERIOD_S = 4.0
 KEY_STEP_M = 0.005
@@ -85,8 +88,8 @@ class ScriptedDevice:
 
     def __init__(self, robot, pattern: str, scale: float = MOTION_SCALE, amplitude_rad: float = CIRCLE_AMPLITUDE_RAD,
                  period_s: float = CIRCLE_PERIOD_S, orientation_offset_rad: float = 0.0):
-        if pattern not in ("circle", "figure8"):
-            raise ConfigError(f"scripted pattern {pattern!r}: expected circle or figure8")
+        if pattern not in SCRIPTED:
+            raise ConfigError(f"scripted pattern {pattern!r}: expected circle, figure8 or sweep")
         robot = getattr(robot, "continuum", robot)  # a WholeBodyRobot's continuum
         self.robot, self.pattern, self.scale = robot, pattern, scale
         self.amp, self.period = amplitude_rad, period_s
@@ -100,6 +103,9 @@ class ScriptedDevice:
         ph = 2.0 * math.pi * t_s / self.period
         if self.pattern == "circle":
             return a * math.cos(ph), a * math.sin(ph)
+        if self.pattern == "sweep":  # the circle's directions with the bend swept 0 .. amplitude (calibration data)
+            r = a * 0.5 * (1.0 - math.cos(2.0 * math.pi * t_s / (SWEEP_PERIOD_FACTOR * self.period)))
+            return r * math.cos(ph), r * math.sin(ph)
         return a * math.sin(ph), 0.5 * a * math.sin(2.0 * ph)
 
     def read(self, t_s: float) -> DeviceSample:
@@ -276,7 +282,7 @@ class MasterOptions:
 
 
 def make_device(o: MasterOptions, robot=None) -> DeviceAdapter:
-    if o.device in ("circle", "figure8"):
+    if o.device in SCRIPTED:
         robot = robot or cbr.load_robot(o.robot_file).build("circular")
         return ScriptedDevice(robot, o.device, o.scale, o.amplitude_rad, o.period_s, o.orientation_offset_rad)
     if o.device == "keyboard":
@@ -319,7 +325,8 @@ def run_master(config, prefix: str | None, o: MasterOptions, stop: StopFlag,
 
 
 def add_master_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap", help="input device")
+    p.add_argument("--master", default="circle", metavar="circle|figure8|sweep|keyboard|FILE.csv|TRIAL.mcap",
+                   help="input device (sweep: the circle with its bend swept from 0 to the amplitude, for calibration)")
     p.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
     p.add_argument("--rate-hz", type=float, default=MASTER_RATE_HZ)
     p.add_argument("--scale", type=float, default=MOTION_SCALE, help="the slave's motion scaling (scripted paths)")
@@ -337,7 +344,7 @@ def options_from_args(a: argparse.Namespace) -> MasterOptions:
         raise ConfigError(f"--amplitude-deg {a.amplitude_deg}: expected 0 < amplitude < 180")
     if not (a.period_s > 0):
         raise ConfigError(f"--period-s {a.period_s}: expected > 0")
-    if a.master not in ("circle", "figure8", "keyboard") and not Path(a.master).is_file():
-        raise ConfigError(f"--master {a.master!r}: not circle, figure8, keyboard or an existing trajectory file")
+    if a.master not in SCRIPTED + ("keyboard",) and not Path(a.master).is_file():
+        raise ConfigError(f"--master {a.master!r}: not circle, figure8, sweep, keyboard or an existing trajectory file")
     return MasterOptions(a.master, a.robot, a.rate_hz, a.scale, math.radians(a.amplitude_deg), a.period_s,
                          math.radians(a.orientation_offset_deg), a.seconds)

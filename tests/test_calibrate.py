@@ -325,3 +325,19 @@ def test_rewrite_keeps_layout_and_adds_the_plant_table():
     assert d.segments[0].calibration == old.segments[0].calibration
     assert d.segments[1].plant_calibration == cbr.Calibration(1.0, 0.0)
     assert [ln for ln in text.splitlines() if ln.startswith("#")] == [ln for ln in new.splitlines() if ln.startswith("#")]
+
+
+def test_sweep_preset_spans_the_bend_range_in_every_direction():
+    """teleop master --master sweep: the circle's directions with the bend swept 0 .. amplitude."""
+    from teleop.master import CIRCLE_AMPLITUDE_RAD, ScriptedDevice
+
+    dev = ScriptedDevice(cbr.load_robot(ROBOT).build("circular"), "sweep")
+    b = np.array([dev.bending(t) for t in np.linspace(1.0, 13.0, 2400)])
+    th, de = np.hypot(b[:, 0], b[:, 1]), np.arctan2(b[:, 1], b[:, 0])
+    assert th.min() < math.radians(0.5) and th.max() > 0.99 * CIRCLE_AMPLITUDE_RAD
+    # both small and large bends in each of six direction sectors
+    for k in range(6):
+        sel = (de >= -math.pi + k * math.pi / 3) & (de < -math.pi + (k + 1) * math.pi / 3)
+        assert th[sel].min() < 0.4 * CIRCLE_AMPLITUDE_RAD < 0.8 * CIRCLE_AMPLITUDE_RAD < th[sel].max()
+    circle = np.array([ScriptedDevice(dev.robot, "circle").bending(t) for t in np.linspace(1.0, 13.0, 200)])
+    assert np.ptp(np.hypot(circle[:, 0], circle[:, 1])) < 1e-9  # the circle holds one bend after its ramp
