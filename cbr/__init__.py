@@ -10,6 +10,7 @@ The exact elliptic-integral model of one segment:
 SI units inside (m, rad, N, N m); frames and signs in docs/conventions.md.
 """
 
+from .calibration import CalibrationDataError, CalibrationFit, fit_calibration
 from .circular import PAPER_CALIBRATION, Calibration, bending_vector_from_psi, psi_from_bending_vector
 from .errors import CbrError, ConvergenceError, FoldError, ParameterError
 from .model import CircularSegment, ExactSegment, make_segment
@@ -22,6 +23,9 @@ from .subsegment import SubsegmentSolution, full_constraints, solve_subsegment
 __all__ = [
     "Calibration",
     "PAPER_CALIBRATION",
+    "fit_calibration",
+    "CalibrationFit",
+    "CalibrationDataError",
     "bending_vector_from_psi",
     "psi_from_bending_vector",
     "CircularSegment",
