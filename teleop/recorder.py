@@ -254,13 +254,12 @@ _DECODERS = {msg.MessageKind.MASTER: msg.decode_master, msg.MessageKind.COMMAND:
              msg.MessageKind.STATE: msg.decode_state, msg.MessageKind.TRACKER: msg.decode_tracker}
 
 
-def _stamp(t_ns: int) -> dict:
-    t = max(0, int(t_ns))
-    return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
-
-
-def _pose(p, q) -> dict:
-    return {"position": {"x": p[0], "y": p[1], "z": p[2]}, "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
+# foxglove.PoseInFrame / foxglove.FrameTransforms as JSON text, formatted in one call (repr of a finite
+# float is a JSON number); a test parses them against the schemas above
+_POSE_JSON = ('{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":"{}","pose":{{"position":{{"x":{!r},"y":{!r},'
+              '"z":{!r}}},"orientation":{{"x":{!r},"y":{!r},"z":{!r},"w":{!r}}}}}}}')
+_TF_JSON = ('{{"transforms":[{{"timestamp":{{"sec":{},"nsec":{}}},"parent_frame_id":"{}","child_frame_id":"{}",'
+            '"translation":{{"x":{!r},"y":{!r},"z":{!r}}},"rotation":{{"x":{!r},"y":{!r},"z":{!r},"w":{!r}}}}}]}}')
 
 
 def _decoded(kind: int, m) -> tuple[dict, tuple | None, int]:
@@ -572,16 +571,15 @@ class RecordingWriter:
         if fg is None:
             return
         ptopic, frame, child = fg
-        ts = _stamp(stamp)
+        st = max(0, int(stamp))
+        sec, nsec = divmod(st, 1_000_000_000)
+        (x, y, z), (qw, qx, qy, qz) = pose  # finite: the decoders reject anything else
         add(self._derived_channel(ptopic, FOXGLOVE_POSE_IN_FRAME, key), t,
-            _dumps({"timestamp": ts, "frame_id": frame, "pose": _pose(*pose)}), t, 0)
+            _POSE_JSON.format(sec, nsec, frame, x, y, z, qx, qy, qz, qw).encode(), t, 0)
         self.derived_counts[ptopic] += 1
         if child is not None:
-            p, q = pose
-            tf = {"transforms": [{"timestamp": ts, "parent_frame_id": frame, "child_frame_id": child,
-                                  "translation": {"x": p[0], "y": p[1], "z": p[2]},
-                                  "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}]}
-            add(self._derived_channel(TF_TOPIC, FOXGLOVE_FRAME_TRANSFORMS, key), t, _dumps(tf), t, 0)
+            add(self._derived_channel(TF_TOPIC, FOXGLOVE_FRAME_TRANSFORMS, key), t,
+                _TF_JSON.format(sec, nsec, frame, child, x, y, z, qx, qy, qz, qw).encode(), t, 0)
             self.derived_counts[TF_TOPIC] += 1
 
     def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
@@ -714,6 +712,10 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
         except (OSError, ValueError) as exc:  # disk full, closed file: stop recording, report it
             errors.append(exc)
 
+    import gc
+
+    gc.collect()
+    gc.freeze()  # start-up's objects (cbr, numpy, zenoh) out of the collector's way: no 100 ms full collections
     th = threading.Thread(target=writer, name="mcap-writer", daemon=True)
     th.start()
     try:

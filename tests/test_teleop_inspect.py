@@ -26,7 +26,10 @@ def test_sample_trial_is_small_and_complete():
     assert os.path.getsize(SAMPLE) <= 2 * 1024 * 1024
     info = inspect_recording(SAMPLE)
     assert info["summary"] is True
-    assert {t: v["count"] for t, v in info["topics"].items()} == _independent_counts(SAMPLE)
+    counts = _independent_counts(SAMPLE)
+    assert {t: v["count"] for t, v in info["topics"].items()} == {t: n for t, n in counts.items() if t[0] != "/"}
+    assert {t: v["count"] for t, v in info["derived_topics"].items()} == {t: n for t, n in counts.items()
+                                                                         if t[0] == "/"}
     for topic in TOPICS:
         assert any(name.endswith("/" + topic) for name in info["topics"]), topic
     assert info["duration_s"] > 3.0
@@ -46,7 +49,7 @@ def test_truncated_recording_reports_what_it_can_read(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     info = inspect_recording(cut)
-    assert info["summary"] is False
+    assert info["summary"] is False and "truncated" in info["damaged"]
     full = _independent_counts(SAMPLE)
     assert 0 < info["messages"] < sum(full.values())
     for topic, v in info["topics"].items():
