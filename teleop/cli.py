@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
-
-from cbr.errors import CbrError
+import threading
 
 from . import DEFAULT_ROBOT_FILE
 
@@ -129,9 +129,18 @@ def _replay(a: argparse.Namespace, stop) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # SIGINT / SIGTERM handlers first (before numpy, Pinocchio, zenoh: up to seconds of imports on a loaded
+    # machine): a node interrupted while starting starts with its stop flag set and exits with status 0
+    early = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: early.set())
+    from .clock import StopFlag, realtime_setup
+    stop = StopFlag()
+    if early.is_set():
+        stop.set()
+    from cbr.errors import CbrError
     p = _parser()
     a = p.parse_args(argv)
-    from .clock import StopFlag, realtime_setup
     from .transport import config_from_args
     if a.command == "inspect":
         from .inspect import format_inspection, inspect_recording
@@ -151,7 +160,6 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(json.dumps(r) if a.json else format_recovery(r))
         return 0
-    stop = StopFlag()
     realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:
         if a.command == "replay":

@@ -194,3 +194,18 @@ def test_bad_cli_input_is_one_line_and_nonzero(argv, needle):
     assert r.returncode != 0
     err = r.stderr.strip()
     assert "Traceback" not in r.stderr and len(err.splitlines()) == 1 and needle in err, r.stderr[-600:]
+
+
+#: A node stopped while starting finishes the start-up step under way (imports, tables) first.
+STARTUP_STOP_TIMEOUT_S = 20.0
+
+
+@pytest.mark.parametrize("node", ["master", "slave", "plant"])
+def test_sigint_during_startup_exits_cleanly(node):
+    """SIGINT while the node is still importing and building its models: status 0 and no traceback (the
+    start-up step under way finishes first: imports, the plant's tables; seconds on a loaded machine)."""
+    m = Mesh([node])
+    p = m.start(node, node)
+    time.sleep(0.3)  # past the signal handlers (installed first), inside the heavy imports / model build
+    dt, rc, out, err = stop_node(p, timeout=STARTUP_STOP_TIMEOUT_S)
+    assert rc == 0 and "Traceback" not in err, (dt, rc, err[-600:])
