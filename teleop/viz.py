@@ -84,6 +84,7 @@ __all__ = [
     "add_viz_args",
     "options_from_args",
     "format_viz_summary",
+    "chromium_screenshot",
     "COLOR_SECONDARY",
     "COLOR_PRIMARY",
     "ZMQ_TIMEOUT_S",
@@ -103,6 +104,8 @@ COLOR_PRIMARY = 0xFFE000
 COLOR_DISK = 0x80B0FF
 COLOR_TARGET = 0x20C040
 COLOR_TRACKER = 0x00E0FF
+#: The base is redrawn (one request per visual of its URDF) when a joint moved more than this (m or rad).
+BASE_REDRAW_TOL = 1e-5
 #: Sides of a backbone tube's cross-section.
 TUBE_SIDES = 10
 #: Points per subsegment along a drawn backbone.
@@ -557,7 +560,9 @@ class RobotScene:
         if description.base_urdf is not None:
             from cbr.wholebody import WholeBodyRobot
             self.wholebody = WholeBodyRobot.from_description(description, plant=True)
-            self.q_base = np.array(q_base, dtype=float) if q_base is not None else self.wholebody.base.neutral()
+            base = self.wholebody.base
+            home = getattr(base, "home", base.neutral)  # a session starts the base at home (mid-range)
+            self.q_base = np.array(q_base, dtype=float) if q_base is not None else home()
         else:
             self.q_base = np.zeros(0)
         self._T_no_base = transform_from_position_rpy(description.base_position_m, description.base_rpy_rad)
@@ -601,7 +606,6 @@ class RobotScene:
         return wb.data.oMf[wb.base.attach_frame_id].homogeneous @ wb.base.transform_attach_from_bds
 
     def _build_static(self) -> None:
-        mg = self.mg
         self.disks: list[tuple[int, float]] = []  # (segment, arc fraction from its base) of every disk
         self._layout: list[dict] = []
         for k, seg in enumerate(self.robot.segments):
@@ -708,7 +712,7 @@ class RobotScene:
         """Send what changed since the last draw; returns the number of meshcat requests sent."""
         sent = 0
         if frame.q_base is not None and self.wholebody is not None and frame.q_base.shape == self.q_base.shape \
-                and not np.array_equal(frame.q_base, self.q_base):
+                and np.max(np.abs(frame.q_base - self.q_base), initial=0.0) > BASE_REDRAW_TOL:
             self.q_base = np.array(frame.q_base, dtype=float)
             self.base_viz.display(self.q_base)
             self.T_world_bds = self._world_from_bds(self.q_base)
@@ -926,6 +930,41 @@ class VizNode:
                 "warnings": list(self.scene.warnings)}
 
 
+# ====================================================================== a browser, for pictures and tests
+
+#: Headless Chromium's options for a software-WebGL screenshot (no GPU, no network but the page's).
+CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync")
+
+
+def chromium_screenshot(url: str, png: str, size: tuple[int, int] = (800, 600), budget_ms: int = 8000,
+                        chromium: str = "chromium", timeout_s: float = 90.0, live: bool = False) -> None:
+    """Open ``url`` in headless Chromium (software WebGL) and write a ``size`` (px) PNG screenshot to ``png``.
+
+    ``budget_ms``: the page's virtual time before the picture (the scene arrives over the websocket).  A
+    scene being updated (``live``) never lets virtual time run out: then ``budget_ms`` is Chromium's
+    ``--timeout`` in real time.  Raises :class:`ViewerError` when Chromium is missing or writes no picture.
+    """
+    import shutil
+    import tempfile
+    exe = shutil.which(chromium)
+    if exe is None:
+        raise ViewerError(f"{chromium} not found (the Debian package `chromium`)")
+    if os.path.exists(png):
+        os.remove(png)
+    with tempfile.TemporaryDirectory() as prof:
+        cmd = [exe, *CHROMIUM_ARGS, f"--user-data-dir={prof}", f"--window-size={size[0]},{size[1]}",
+               (f"--timeout={int(budget_ms)}" if live else f"--virtual-time-budget={int(budget_ms)}"),
+               f"--screenshot={png}", url]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise ViewerError(f"chromium took more than {timeout_s:g} s for a screenshot of {url}") from None
+    if not os.path.exists(png):
+        raise ViewerError(f"chromium wrote no screenshot of {url} (status {r.returncode}): {r.stderr.strip()[-300:]}")
+
+
 # ====================================================================== the node
 
 @dataclass
@@ -958,7 +997,8 @@ def options_from_args(a: argparse.Namespace) -> VizOptions:
 
 
 def run_viz(config: Any, prefix: str | None, o: VizOptions, stop: Any, log: Any = sys.stdout) -> dict:
-    """The ``teleop viz`` node: subscribe to ``cbr/<robot>/**``, draw the newest messages at ``o.rate_hz``.
+    """The ``teleop viz`` node: subscribe to the robot's state, command, tracker and base topics
+    (``cbr/<robot>/...``), draw the newest messages at ``o.rate_hz``.
 
     Prints the viewer's URL on ``log`` as soon as the scene is loaded.  Returns
     the node's statistics (:meth:`VizNode.stats` plus ``url``); raises
@@ -977,13 +1017,16 @@ def run_viz(config: Any, prefix: str | None, o: VizOptions, stop: Any, log: Any 
             print(f"teleop viz: warning: {w}", file=sys.stderr)
         print(f"teleop viz: viewer at {server.web_url}", file=log, flush=True)
         node = Node(open_session(config), prefix, "viz")
-        inbox = node.inbox("**", 4096, with_keys=True)
+        # a ring of one sample per topic: zenoh itself keeps only the newest, so no stale sample ever
+        # reaches Python (the 1 kHz topics cost nothing here between two frames)
+        inboxes = {t: node.inbox(t, 1) for t in VizNode.TOPICS}
         viz = VizNode(scene, o.rate_hz)
         t_end = None if o.seconds is None else time.monotonic() + o.seconds
 
         def poll() -> None:
-            for key, payload in inbox.drain():
-                viz.submit_payload(key, payload)
+            for topic, inbox in inboxes.items():
+                for payload in inbox.drain():
+                    viz.submit_payload(topic, payload)
             if not server.alive():
                 raise ViewerError(f"the meshcat server exited with status {server.process.returncode}: "
                                   f"{server.stderr_tail()[-300:]}")

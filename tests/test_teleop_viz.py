@@ -14,7 +14,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -25,27 +24,20 @@ import cbr
 from teleop import messages as msg
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER
 from teleop.viz import (NODE_BASE, NODE_CONTINUUM, Frame, MeshcatClient, MeshcatServer, RobotScene, ViewerError,
-                        VizNode, pose_matrix)
+                        VizNode, chromium_screenshot, pose_matrix)
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 ROBOT = os.path.join(ROOT, "robots", "xu_simaan_7p5mm.toml")
 TWO = os.path.join(ROOT, "robots", "two_segment_4p2mm.toml")
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
 
 # ---------------------------------------------------------------- helpers
 
-def screenshot(url: str, png: str, budget_ms: int = 8000) -> np.ndarray:
-    """Open ``url`` in headless Chromium (software WebGL) and return the screenshot as (H, W, 3) floats in [0, 1]."""
-    if not os.path.exists(CHROMIUM):
+def screenshot(url: str, png: str) -> np.ndarray:
+    """Headless Chromium's picture of ``url`` as (H, W, 3) floats in [0, 1]; no Chromium is a failure."""
+    if shutil.which("chromium") is None:
         pytest.fail("chromium is not installed (Debian package `chromium`; .ci/run installs it)")
-    with tempfile.TemporaryDirectory() as prof:
-        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-               "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
-               "--disable-component-update", "--disable-sync", f"--user-data-dir={prof}", "--window-size=800,600",
-               f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", url]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
-    assert os.path.exists(png), f"chromium wrote no screenshot (status {r.returncode}): {r.stderr[-500:]}"
+    chromium_screenshot(url, png)
     return mpimg.imread(png)[:, :, :3]
 
 
