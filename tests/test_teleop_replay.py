@@ -233,3 +233,58 @@ def test_bad_replay_files_are_one_line_and_exit_2(tmp_path, case):
     assert str(path) in line
     if case == "truncated":
         assert "teleop recover" in line
+
+
+def test_space_pauses_and_resumes_with_a_progress_bar(tmp_path):
+    """stdin and stderr a terminal (a pty): the bar is drawn; space pauses (nothing is published), space
+    resumes where it stopped, q quits (exit 0)."""
+    import pty
+
+    path = tmp_path / "syn.mcap"
+    stream = write_synthetic(path, 3.0, seed=8)
+    want = [(k, p) for k, p, _ in stream if k.endswith("/plant/tracker")]
+    sub = Subscriber()
+    master_fd, slave_fd = pty.openpty()
+    screen = b""
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "teleop.cli", "replay", str(path), "--topics", "plant/tracker",
+                              "--listen", replay_args(sub)[1], "--connect", sub.endpoint],
+                             stdin=slave_fd, stderr=slave_fd, stdout=subprocess.PIPE)
+        os.close(slave_fd)
+
+        def pump(seconds):
+            nonlocal screen
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                import select
+                if select.select([master_fd], [], [], 0.05)[0]:
+                    try:
+                        screen += os.read(master_fd, 4096)
+                    except OSError:
+                        return
+
+        t_end = time.monotonic() + 60
+        while sub.count() < 20 and time.monotonic() < t_end:
+            pump(0.05)
+        os.write(master_fd, b" ")
+        pump(0.3)
+        n_paused = sub.count()
+        pump(1.0)
+        assert sub.count() == n_paused  # 60 Hz topic: a running replay would have sent ~60 more
+        assert b"PAUSED" in screen
+        os.write(master_fd, b" ")
+        pump(0.5)
+        assert sub.count() > n_paused
+        os.write(master_fd, b"q")
+        p.wait(timeout=10)
+        pump(0.2)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        p.communicate()
+        os.close(master_fd)
+        sub.close()
+    assert p.returncode == 0
+    assert b"[#" in screen and b" s  x1" in screen  # the progress bar
+    got = [(k, pl) for k, pl, _ in sub.got]
+    assert got == want[:len(got)] and n_paused < len(got) < len(want)  # resumed where it paused, quit early
