@@ -103,8 +103,12 @@ def _segment_report(k: int, name: str, f) -> dict:
         "residual_rms_deg": _deg(f.residual_rms_rad), "residual_max_abs_deg": _deg(f.residual_max_abs_rad),
         "samples_used": f.n_used, "samples_rejected": f.n_rejected, "rejected": f.rejected,
         "samples_effective": f.n_effective, "downweighted": f.n_downweighted,
+        "direction_sectors_visited": f.direction_sectors[0], "direction_sectors": f.direction_sectors[1],
         "robust": f.robust, "confidence": f.confidence,
         "free": free, "free_skipped": f.free_skipped, "warning": f.offset_warning,
+        "coverage_warning": (f"the samples cover {f.direction_sectors[0]} of {f.direction_sectors[1]} bending "
+                             "directions (10 deg sectors): a direction-dependent error is averaged over those only")
+        if 0 < f.direction_sectors[0] < f.direction_sectors[1] // 2 else None,
     }
 
 
@@ -119,7 +123,8 @@ def _text(rep: dict) -> str:
         rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items() if v) or "none"
         lines += [
             f"segments[{s['segment']}] {s['name']}: {s['samples_used']} samples used, {s['samples_rejected']} rejected "
-            f"({rej}), effective {s['samples_effective']:.0f}" + (f", robust {s['robust']} ({s['downweighted']} down-weighted)"
+            f"({rej}), effective {s['samples_effective']:.0f}, directions {s['direction_sectors_visited']}/"
+            f"{s['direction_sectors']} sectors" + (f", robust {s['robust']} ({s['downweighted']} down-weighted)"
                                                                  if s["robust"] else ""),
             f"  kappa        = {s['kappa']:.5f}  [{s['kappa_ci'][0]:.5f}, {s['kappa_ci'][1]:.5f}] ({c} %)",
             f"  theta_Lc     = {s['theta_lc_deg']:.3f} deg  [{s['theta_lc_ci_deg'][0]:.3f}, {s['theta_lc_ci_deg'][1]:.3f}]"
@@ -133,8 +138,9 @@ def _text(rep: dict) -> str:
                          f"o = {fr['offset_deg']:.3f} deg [{fr['offset_ci_deg'][0]:.3f}, {fr['offset_ci_deg'][1]:.3f}]")
         else:
             lines.append(f"  free Eq. 38  : skipped ({s['free_skipped']})")
-        if s["warning"]:
-            lines.append(f"  WARNING: {s['warning']}")
+        for w in (s["warning"], s["coverage_warning"]):
+            if w:
+                lines.append(f"  WARNING: {w}")
     return "\n".join(lines)
 
 
@@ -324,7 +330,7 @@ def _cmd_calibrate(args) -> int:
             s = rec.segments[k]
             try:
                 fits[k] = fit_calibration(s.desired_rad, s.measured_rad, args.loss if args.robust else None,
-                                          args.confidence, math.radians(args.min_bend_deg))
+                                          args.confidence, math.radians(args.min_bend_deg), s.direction_rad)
             except CalibrationDataError as exc:
                 raise CalibrationDataError(f"segments[{k}]: {exc}", exc.reason, exc.n_used, exc.rejected,
                                            exc.range_rad, exc.value) from None

@@ -49,17 +49,25 @@ values, bends outside ``[0, pi]``, and samples whose desired bend is below
 ``min_bend_rad`` (near straight the magnitude of a noisy measured bend is
 biased upward, Rayleigh-like, and its direction is undefined).
 
+Directions: kappa is one number for every bending direction delta, but the robot's error is not
+isotropic (the exact model's three-fold anisotropy, about +-1.5 % of the bend at 25 deg for one
+30 mm subsegment).  Samples weighted by time then give the directions a recording dwelt in (a hold,
+a slow operator, a partial circle) that direction's error.  Given ``direction_rad``, each sample
+weighs ``1 / (samples in its sector)`` (``DIRECTION_SECTORS`` equal sectors of delta), so every
+sector visited counts the same; :attr:`CalibrationFit.direction_sectors` says how many were visited.
+
 Robust option: ``robust="huber"`` or ``"soft_l1"`` (scipy's
 ``least_squares`` losses) with ``f_scale`` = 1.4826 x the median absolute
 residual of the ordinary fit (a robust noise scale); samples beyond
 ``f_scale`` are counted as down-weighted.
 
-Confidence intervals: covariance ``s^2 (J^T W J)^-1`` (``W`` the loss's
-iteratively-reweighted least-squares weights, identity without ``robust``),
+Confidence intervals: covariance ``s^2 (J^T W J)^-1`` (``W`` the direction weights times the
+loss's iteratively-reweighted least-squares weights),
 inflated by ``n / n_eff`` with ``n_eff = n (1 - rho) / (1 + rho)`` from the
 residuals' lag-1 autocorrelation ``rho`` in sample order (a tracker at 60 Hz
 sees the same slow residual, e.g. the exact model's anisotropy, many
-times: independent-sample intervals would be too narrow), Student-t with
+times: independent-sample intervals would be too narrow) and by Kish's design effect of the
+direction weights, Student-t with
 ``n_eff - p`` degrees of freedom.
 """
 
@@ -85,8 +93,11 @@ __all__ = [
     "DEFAULT_MIN_BEND_RAD",
     "OFFSET_WARN_RAD",
     "ROBUST_LOSSES",
+    "DIRECTION_SECTORS",
 ]
 
+#: Equal sectors of the bending-plane angle delta that weigh the same (10 deg each).
+DIRECTION_SECTORS = 36
 #: Fewer usable samples than this: no fit.
 MIN_SAMPLES = 10
 #: The measured bends must span at least this (max - min, rad): otherwise no variation to fit.
@@ -151,6 +162,7 @@ class CalibrationFit:
     residual_max_abs_rad: float
     n_used: int
     n_effective: float
+    direction_sectors: tuple[int, int]  # (sectors holding samples, sectors), (0, 0) without directions
     rejected: dict
     n_downweighted: int
     robust: str | None
@@ -222,6 +234,11 @@ def _effective_n(r: np.ndarray, p: int) -> float:
     return float(min(n, max(p + 1.0, n * (1.0 - rho) / (1.0 + rho))))
 
 
+def _kish(w: np.ndarray) -> float:
+    """Kish's design effect of weights ``w``: (sum w)^2 / (n sum w^2), in (0, 1]."""
+    return float(w.sum() ** 2 / (w.size * (w @ w))) if w.size else 1.0
+
+
 def _irls_weights(r: np.ndarray, robust: str | None, scale: float) -> np.ndarray:
     if robust is None:
         return np.ones_like(r)
@@ -247,12 +264,15 @@ def _covariance(J: np.ndarray, r: np.ndarray, w: np.ndarray, n_eff: float) -> np
 
 
 def fit_calibration(desired_rad, measured_rad, robust: str | None = None, confidence: float = 0.95,
-                    min_bend_rad: float = DEFAULT_MIN_BEND_RAD) -> CalibrationFit:
+                    min_bend_rad: float = DEFAULT_MIN_BEND_RAD, direction_rad=None,
+                    direction_sectors: int = DIRECTION_SECTORS) -> CalibrationFit:
     """Fit Eq. (38) to one segment's samples (module docstring).
 
     ``desired_rad``, ``measured_rad``: (N,) bends theta = theta_0 - theta_L in rad (desired: the Eq. 36
     bend of the commanded actuation; measured: the bend reached), in time order (the order matters only
-    for the effective sample count).  ``robust``: None, "huber" or "soft_l1".  Raises
+    for the effective sample count).  ``direction_rad``: (N,) bending-plane angle delta of each sample
+    (rad) or None; given, samples are weighted so that each of ``direction_sectors`` equal sectors of
+    delta weighs the same (module docstring).  ``robust``: None, "huber" or "soft_l1".  Raises
     :class:`CalibrationDataError` (too few usable samples, no variation) or :class:`ParameterError`
     (bad arguments); rejected samples are counted in the result.
     """
@@ -266,6 +286,12 @@ def fit_calibration(desired_rad, measured_rad, robust: str | None = None, confid
     m = np.asarray(measured_rad, dtype=float).ravel()
     if d.shape != m.shape:
         raise ParameterError("measured_rad", f"{m.size} samples", f"as many samples as desired_rad ({d.size})")
+    if direction_rad is not None:
+        delta = np.asarray(direction_rad, dtype=float).ravel()
+        if delta.shape != d.shape:
+            raise ParameterError("direction_rad", f"{delta.size} samples", f"as many samples as desired_rad ({d.size})")
+    if not (isinstance(direction_sectors, int) and 1 <= direction_sectors <= 3600):
+        raise ParameterError("direction_sectors", direction_sectors, "an integer in [1, 3600]")
     finite = np.isfinite(d) & np.isfinite(m)
     in_range = finite & (d >= 0.0) & (d <= math.pi) & (m >= 0.0) & (m <= math.pi)
     ok = in_range & (d >= min_bend_rad)
@@ -273,6 +299,16 @@ def fit_calibration(desired_rad, measured_rad, robust: str | None = None, confid
                 "near_straight": int((in_range & ~ok).sum())}
     d, m = d[ok], m[ok]
     n = int(d.size)
+    sectors = 0
+    wd = np.ones(n)  # direction weights, mean 1
+    if direction_rad is not None and n:
+        dl = delta[ok]
+        dl = np.where(np.isfinite(dl), dl, 0.0)
+        sec = np.floor(np.mod(dl, 2.0 * math.pi) / (2.0 * math.pi) * direction_sectors).astype(int) % direction_sectors
+        counts = np.bincount(sec, minlength=direction_sectors)
+        sectors = int((counts > 0).sum())
+        wd = 1.0 / counts[sec]
+        wd *= n / wd.sum()
     if n < MIN_SAMPLES:
         raise CalibrationDataError(
             f"{n} usable samples, at least {MIN_SAMPLES} needed (rejected: "
@@ -285,18 +321,19 @@ def fit_calibration(desired_rad, measured_rad, robust: str | None = None, confid
             range_rad=span)
 
     # ---- constrained: m = d / kappa; parameter w = 1 / kappa (linear)
-    w0 = float(d @ m) / float(d @ d)
+    sq = np.sqrt(wd)
+    w0 = float((wd * d) @ m) / float((wd * d) @ d)
     r0 = m - d * w0
     scale = max(1.4826 * float(np.median(np.abs(r0 - np.median(r0)))), 1e-9)
     if robust is None:
         w_fit = w0
     else:
-        w_fit = float(_solve(lambda x: m - d * x[0], lambda x: -d[:, None], [w0], robust, scale)[0])
+        w_fit = float(_solve(lambda x: sq * (m - d * x[0]), lambda x: -(sq * d)[:, None], [w0], robust, scale)[0])
     kappa = 1.0 / w_fit
     r = m - d * w_fit
     J = -d[:, None]
-    weights = _irls_weights(r, robust, scale)
-    n_eff = _effective_n(r, 1)
+    weights = _irls_weights(sq * r, robust, scale) * wd
+    n_eff = max(2.0, _effective_n(r, 1) * _kish(wd))
     cov_w = _covariance(J, r, weights, n_eff)
     tq = _t_quantile(confidence, n_eff - 1.0)
     sw = math.sqrt(float(cov_w[0, 0]))
@@ -310,18 +347,21 @@ def fit_calibration(desired_rad, measured_rad, robust: str | None = None, confid
         skipped = (f"the measured bends' spread {math.degrees(float(np.std(m))):.3g} deg is below "
                    f"{math.degrees(MIN_SPREAD_RAD):g} deg: the intercept is not determined")
     else:
-        free = _free_fit(d, m, robust, scale, confidence, kappa)
+        free = _free_fit(d, m, wd, robust, scale, confidence, kappa)
     return CalibrationFit(
         kappa=kappa, theta_lc_rad=(kappa - 1.0) * THETA_0, kappa_ci=(k_lo, k_hi),
         theta_lc_ci_rad=((k_lo - 1.0) * THETA_0, (k_hi - 1.0) * THETA_0), kappa_std=kappa_std,
         residual_rms_rad=float(np.sqrt(np.mean(r * r))), residual_max_abs_rad=float(np.max(np.abs(r))),
-        n_used=n, n_effective=n_eff, rejected=rejected, n_downweighted=n_down, robust=robust, confidence=confidence,
+        n_used=n, n_effective=n_eff, direction_sectors=(sectors, direction_sectors if direction_rad is not None else 0),
+        rejected=rejected, n_downweighted=n_down, robust=robust, confidence=confidence,
         free=free, free_skipped=skipped, desired_rad=d, measured_rad=m, residual_rad=r)
 
 
-def _free_fit(d: np.ndarray, m: np.ndarray, robust, scale: float, confidence: float, kappa0: float) -> FreeFit:
-    """Eq. (38) with kappa and theta_Lc free; residual on the measured side."""
+def _free_fit(d: np.ndarray, m: np.ndarray, wd: np.ndarray, robust, scale: float, confidence: float,
+              kappa0: float) -> FreeFit:
+    """Eq. (38) with kappa and theta_Lc free; residual on the measured side, direction weights ``wd``."""
     dl, ml = THETA_0 - d, THETA_0 - m  # theta_L
+    sq = np.sqrt(wd)
 
     def fun(x):
         return ml - (dl + x[1]) / x[0]
@@ -331,13 +371,13 @@ def _free_fit(d: np.ndarray, m: np.ndarray, robust, scale: float, confidence: fl
 
     # linear start: ml = a dl + b, kappa = 1 / a, tlc = b kappa
     A = np.stack([dl, np.ones_like(dl)], axis=1)
-    (a, b), *_ = np.linalg.lstsq(A, ml, rcond=None)
+    (a, b), *_ = np.linalg.lstsq(A * sq[:, None], ml * sq, rcond=None)
     x0 = [1.0 / a, b / a] if a > 0 else [kappa0, (kappa0 - 1.0) * THETA_0]
-    x = _solve(fun, jac, x0, robust, scale)
+    x = _solve(lambda x: sq * fun(x), lambda x: sq[:, None] * jac(x), x0, robust, scale)
     r = fun(x)
     J = jac(x)
-    w = _irls_weights(r, robust, scale)
-    n_eff = _effective_n(r, 2)
+    w = _irls_weights(sq * r, robust, scale) * wd
+    n_eff = max(3.0, _effective_n(r, 2) * _kish(wd))
     cov = _covariance(J, r, w, n_eff)
     tq = _t_quantile(confidence, n_eff - 2.0)
     k, tlc = float(x[0]), float(x[1])

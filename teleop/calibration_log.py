@@ -72,11 +72,13 @@ _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x04, 0x05
 
 @dataclass
 class SegmentSamples:
-    """One segment's samples, in time order: bends theta (rad) and times (s from the first sample)."""
+    """One segment's samples, in time order: bends theta (rad), the bending-plane angle delta of the
+    desired bend (rad) and times (s from the first sample)."""
 
     desired_rad: np.ndarray  # (N,)
     measured_rad: np.ndarray  # (N,)
     t_s: np.ndarray  # (N,)
+    direction_rad: np.ndarray  # (N,)
 
 
 @dataclass
@@ -283,26 +285,27 @@ def read_calibration_samples(paths, robot: cbr.robot.RobotDescription | None = N
         rows = _samples(sc, robot, src, desired, skipped)
         n_tracker += len(sc.out[TOPIC_TRACKER])
         if per_seg is None:
-            per_seg = [[[], [], []] for _ in range(K)]
+            per_seg = [[[], [], [], []] for _ in range(K)]
         elif len(per_seg) != K:
             raise ConfigError(f"{path!r}: {K} segments, the other recordings have {len(per_seg)}")
         t0 = rows[0][0] if rows else 0.0
-        for t, des, mea in rows:
+        for t, des, mea, dirs in rows:
             for k in range(K):
                 per_seg[k][0].append(t_offset + t - t0)
                 per_seg[k][1].append(des[k])
                 per_seg[k][2].append(mea[k])
+                per_seg[k][3].append(dirs[k])
         span = (sc.end_ns - sc.start_ns) * 1e-9 if sc.start_ns is not None else 0.0
         duration += span
         t_offset += (rows[-1][0] - t0 if rows else 0.0) + 1.0
-    segs = [SegmentSamples(np.asarray(d, dtype=float), np.asarray(m, dtype=float), np.asarray(t, dtype=float))
-            for t, d, m in per_seg]
+    segs = [SegmentSamples(np.asarray(d, dtype=float), np.asarray(m, dtype=float), np.asarray(t, dtype=float),
+                           np.asarray(a, dtype=float)) for t, d, m, a in per_seg]
     return RecordingSamples(paths, name or robot.name, len(segs), used_source, segs, n_tracker, skipped,
                             first_meta, duration), robot
 
 
-def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tuple[float, list[float], list[float]]]:
-    """(t_s, desired bends (K,), measured bends (K,)) per matched tracker sample."""
+def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tuple]:
+    """(t_s, desired bends (K,), measured bends (K,), desired directions delta (K,)) per matched tracker sample."""
     K = len(robot.segments)
     circ = robot.build("circular", plant=True)
     xy = [np.asarray(s.secondary_xy_m) for s in circ.segments]
@@ -347,13 +350,14 @@ def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tu
                 continue
             q = c.values
         b = s.bending_rad
-        des = []
+        des, dirs = [], []
         for k in range(K):
             own = np.asarray(q[3 * k:3 * k + 3], dtype=float)
             for j in range(k):  # pass-through of the proximal segments' (true) bends
                 own += xy[k][:, 0] * b[2 * j] - xy[k][:, 1] * b[2 * j + 1]
             u, v = P[k] @ own
             des.append(math.hypot(u, v))
+            dirs.append(math.atan2(v, u))
         if src == "plant_state":
             mea = [math.hypot(b[2 * k], b[2 * k + 1]) for k in range(K)]
         else:
@@ -361,5 +365,5 @@ def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tu
             R_world_bds = matmul3(matrix_from_quat(s.tip_quaternion), transpose3(R_tip_bds))
             R = matmul3(transpose3(R_world_bds), matrix_from_quat(m.quaternion))
             mea = [math.acos(max(-1.0, min(1.0, R[2][2])))]
-        rows.append((m.t_measure_ns * 1e-9, des, mea))
+        rows.append((m.t_measure_ns * 1e-9, des, mea, dirs))
     return rows

@@ -94,6 +94,25 @@ def test_free_fit_finds_an_offset_and_warns():
     assert f.calibration().straight_offset_rad == pytest.approx(0.0, abs=1e-12)
 
 
+def test_direction_weights_remove_the_bias_of_a_dwell():
+    """A three-fold anisotropic error (+-1.5 %) and a recording that dwells at one direction: weighting
+    the direction sectors equally recovers kappa, time weighting takes that direction's error."""
+    rng = np.random.default_rng(7)
+    n = 3000
+    delta = np.concatenate([np.linspace(0.0, 4.0 * math.pi, n), np.zeros(n)])  # two turns, then a hold at 0
+    true = np.full(2 * n, math.radians(25.0))
+    measured = true * (1.0 + 0.015 * np.cos(3.0 * delta)) + math.radians(0.2) * rng.normal(size=2 * n)
+    desired = KAPPA * true
+    plain = fit_calibration(desired, measured)
+    weighted = fit_calibration(desired, measured, direction_rad=delta)
+    assert abs(plain.kappa - KAPPA) > 0.005  # ~ half the samples 1.5 % over-bent
+    assert abs(weighted.kappa - KAPPA) < 0.001
+    assert weighted.direction_sectors == (36, 36) and plain.direction_sectors == (0, 0)
+    assert weighted.n_effective < plain.n_effective  # the dwell's samples count as few
+    with pytest.raises(cbr.ParameterError):
+        fit_calibration(desired, measured, direction_rad=delta[:-1])
+
+
 def test_robust_loss_resists_outliers():
     d, m = synthetic(n=800, seed=5)
     rng = np.random.default_rng(1)
