@@ -48,7 +48,10 @@ __all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "Compe
 COMPENSATION_TARGETS = ("orientation", "position")
 #: Bends below this (rad) are straight: no bending plane, no loaded model.
 STRAIGHT_RAD = 1e-4
-_BEND_ITER = 20
+_BEND_ITER = 30
+#: A cold quasi-Newton starts at most this bent and moves at most this much per iteration (rad).
+_FIRST_GUESS_MAX_RAD = math.radians(35.0)
+_MAX_BEND_STEP_RAD = math.radians(10.0)
 #: Commands remembered by ActuationModel.command for lengths() look-ups, and the match tolerance (m).
 _RECENT = 8
 _SAME_COMMAND_M = 1e-12
@@ -122,8 +125,9 @@ class ActuationModel:
         if cache is not None:
             q_prev, b_prev, H, b_jac, gc = cache
             b = b_prev + H @ np.array(_circ_inverse(q - q_prev, r))
-        else:
-            b, H, b_jac, gc = c0, np.eye(2), None, None
+        else:  # the circular inverse overestimates large bends (exact q exceeds it by mm at 50 deg)
+            a0 = math.hypot(c0[0], c0[1])
+            b, H, b_jac, gc = c0 * min(1.0, _FIRST_GUESS_MAX_RAD / a0), np.eye(2), None, None
         H = H.copy()
         e_old = b_old = None
         sol = None
@@ -151,7 +155,8 @@ class ActuationModel:
             if math.hypot(step[0], step[1]) < self.tol_rad:
                 break
             e_old, b_old = e, b
-            b = b + step
+            n = math.hypot(step[0], step[1])
+            b = b + (step if n <= _MAX_BEND_STEP_RAD else step * (_MAX_BEND_STEP_RAD / n))
         else:
             raise ConvergenceError("actuation model: the bend for this command did not converge",
                                    float(math.hypot(e[0], e[1])), _BEND_ITER, sol.alpha_rad if sol else None)

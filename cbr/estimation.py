@@ -307,7 +307,11 @@ class WrenchEstimator:
             if np.abs(start.length_m[:3] - lengths).max() > _WARM_LENGTH_M:
                 start = None  # far away: start from the unloaded solution for these lengths
         if not isinstance(start, LoadedSubsegment):
-            start = _L.deflect(lengths, PlanarWrench(), self.geometry)
+            # the unloaded mode-1 bend with these lengths' differential part (loads.deflect's default
+            # start, the circular model's angles, is far off at large bends), then the lengths themselves
+            from .compensation import ActuationModel
+            bend = ActuationModel(self.geometry, 1.0, tol_rad=1e-8).bend(lengths - self.geometry.length_m)
+            start = _L.deflect(lengths, PlanarWrench(), self.geometry, start=bend.solution)
         return start, w0
 
     def estimate(self, lengths_m, tau_n, start: LoadedSubsegment | None = None) -> WrenchEstimate:
