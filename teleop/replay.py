@@ -52,6 +52,9 @@ SPIN_NS = 200_000
 READ_AHEAD = 4096
 #: Largest --rate.
 MAX_RATE = 1000.0
+#: What-if replay: the new session runs this much longer than the master stream (s): the master
+#: process's start-up (imports, reading the recording) counts in the session's time.
+RESIM_STARTUP_S = 5.0
 #: SCHED_FIFO priority of the replay thread (on the loop CPU, below the slave loop's, so a session's slave
 #: on the same machine preempts it); best effort, off with TELEOP_REALTIME=0.
 REPLAY_PRIORITY = 30
@@ -460,11 +463,14 @@ def resimulate(path: str | Path, stop: StopFlag, robot_file: str | None = None, 
     robot = robot_file or rec["robot_file"] or DEFAULT_ROBOT_FILE
     if not Path(robot).is_file():
         raise ConfigError(f"--robot {robot!r}: no such robot description file")
-    seconds = rec["master_span_s"] + 0.3
-    if not (0 < seconds <= 86400):
-        raise ConfigError(f"{str(path)!r}: master stream of {rec['master_span_s']:.3f} s; expected 0 < span <= 1 day")
-    new = run_session(SessionOptions(seconds=seconds, robot_file=robot, master=str(path), uncalibrated=uncalibrated,
-                                     record=record), stop, log=log)
+    span = rec["master_span_s"]
+    if not (0 < span <= 86400):
+        raise ConfigError(f"{str(path)!r}: master stream of {span:.3f} s; expected 0 < span <= 1 day")
+    # the master streams the recording once (--seconds: then it stops and the slave holds, which is not
+    # counted as tracking); the session's clock starts before the master process is up, hence the allowance
+    new = run_session(SessionOptions(seconds=span + RESIM_STARTUP_S, robot_file=robot, master=str(path),
+                                     uncalibrated=uncalibrated, record=record,
+                                     extra_master_args=["--seconds", f"{span + 0.002:.6f}"]), stop, log=log)
     bad = {n: c for n, c in new["exit_codes"].items() if c != 0}
     if bad:
         raise TeleopError(f"the resimulated session's nodes failed: {bad}")

@@ -201,7 +201,9 @@ def test_resimulate_uncalibrated_reports_both_runs(tmp_path):
     # the recorded error, recomputed from the file, is the one the live session's monitor reported
     assert rec["position_m"] == pytest.approx(sample["tracking_rms"]["position_m"], rel=0.1)
     assert rec["samples"] == sample["tracking_rms"]["samples"]
-    assert new["samples"] > 300 and res["new"]["slave"]["states"][-1] == "following"
+    # the master streams the recording once, then stops (the slave holds: not counted as tracking)
+    assert res["new"]["messages"]["published_by_node"]["master"] <= sample["record"]["messages"]["master/pose"] + 2
+    assert new["samples"] > 0.5 * rec["samples"] and "following" in res["new"]["slave"]["states"]
     # the uncalibrated controller under-bends (about 2x the error on a quiet machine; a loaded one adds
     # plant-lost holds to both)
     assert new["position_m"] > 1.3 * rec["position_m"]
