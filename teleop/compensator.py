@@ -1,0 +1,244 @@
+"""Online tip-load compensation beside the 1 kHz loop (issue 10): a thread, and the offline acceptance.
+
+:class:`OnlineCompensation` is one step: measured (applied q, actuation forces)
+-> wrench estimate (:class:`cbr.estimation.WrenchEstimator`, through the
+controller's :class:`cbr.compensation.ActuationModel` for the true lengths) ->
+shape restoration for the latest uncompensated command (:class:`cbr.compensation.Compensator`)
+-> a correction ``delta_q`` (3,) m that the 1 kHz loop adds to its command.
+
+:class:`CompensatorThread` runs it at ``rate_hz`` (default 100 Hz) on the latest
+inputs the loop submits (:meth:`CompensatorThread.submit`, a lock around one
+assignment) and publishes the latest correction (:meth:`CompensatorThread.correction`:
+a tuple of three finite floats, never NaN).  A step that raises a library error
+(:class:`cbr.errors.CbrError`) keeps the last correction and counts the error by
+type; a correction larger than ``max_correction_m`` is refused the same way.
+
+:func:`offline_trial` is the acceptance as the lead will measure it once wired,
+without zenoh: a plain loop at the compensation rate over a trajectory, the
+commanded bend -> circular q (the slave's calibrated model) -> the truth under
+the load (:class:`teleop.tip_load.LoadedTruth`) -> measured forces with noise ->
+estimate -> restore -> corrected q -> truth; tip errors against the unloaded truth
+of the same command, with and without compensation.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cbr.compensation import ActuationModel, CompensationResult, Compensator, COMPENSATION_TARGETS
+from cbr.errors import CbrError, ParameterError
+from cbr.estimation import WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
+from cbr.params import SubsegmentGeometry
+
+from .tip_load import LoadedTruth, PeriodicThread, TipLoad, rotvec_of
+
+__all__ = ["OnlineCompensation", "CompensatorThread", "offline_trial", "TrialResult", "circular_q",
+           "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M"]
+
+COMPENSATOR_RATE_HZ = 100.0
+#: Corrections beyond this (any secondary, m) are refused (held): a 0.5 N tip load needs about 30-130 um.
+MAX_CORRECTION_M = 1.0e-3
+
+
+def circular_q(b, geometry: SubsegmentGeometry, kappa: float) -> np.ndarray:
+    """The slave's command for bending vector b = (theta_x, theta_y) rad: q_i = -kappa (x_i theta_x - y_i theta_y)."""
+    r = geometry.pitch_radius_m
+    sig = np.array([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0])
+    return -kappa * (r * np.cos(sig) * b[0] - r * np.sin(sig) * b[1])
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """One compensation step: the estimate and the restoration (see their types)."""
+
+    estimate: WrenchEstimate
+    result: CompensationResult
+    compute_s: float
+
+    @property
+    def delta_q_m(self) -> np.ndarray:
+        return self.result.delta_q_m
+
+
+class OnlineCompensation:
+    """Estimation + restoration for one subsegment, warm-started step to step.
+
+    ``geometry``, ``kappa`` (the controller's calibration), ``target`` ('orientation' |
+    'position'), ``sigma_tau_n`` (load-cell noise, N), ``components`` (estimated wrench
+    components; default the tip force, moment zero: a point load).
+    """
+
+    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
+                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy")):
+        self.geometry = geometry or SubsegmentGeometry()
+        self.actuation = ActuationModel(self.geometry, kappa)
+        self.estimator = WrenchEstimator(self.geometry, sigma_tau_n, components)
+        self.compensator = Compensator(self.actuation, target)
+
+    def step(self, q_cmd_m, q_applied_m, tau_measured_n) -> StepOutput:
+        """Correction for the uncompensated command ``q_cmd_m`` (3,) m from the applied command
+        ``q_applied_m`` (3,) m and the measured forces (3,) N.  Raises CbrError subclasses."""
+        t0 = time.perf_counter()
+        lengths = self.actuation.lengths(q_applied_m)
+        est = self.estimator.estimate(lengths, tau_measured_n)
+        res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad)
+        return StepOutput(est, res, time.perf_counter() - t0)
+
+    def reset(self) -> None:
+        self.estimator.reset()
+        self.compensator.reset()
+
+
+@dataclass
+class CompensatorStats:
+    steps: int = 0
+    errors: dict = field(default_factory=dict)
+    refused: int = 0
+    compute_s: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        t = np.array(self.compute_s) if self.compute_s else np.array([math.nan])
+        return {"steps": self.steps, "errors": dict(self.errors), "refused": self.refused,
+                "compute_ms_p50": float(np.median(t) * 1e3), "compute_ms_p99": float(np.percentile(t, 99) * 1e3)}
+
+
+class CompensatorThread(PeriodicThread):
+    """The compensation at ``rate_hz`` in a thread; latest-value exchange with the 1 kHz loop.
+
+    The loop calls ``submit(q_cmd, q_applied, tau_measured)`` (uncompensated command, the
+    plant's applied q, the measured forces) and adds ``correction()`` to its command.
+    """
+
+    def __init__(self, online: OnlineCompensation, rate_hz: float = COMPENSATOR_RATE_HZ,
+                 max_correction_m: float = MAX_CORRECTION_M):
+        r = float(rate_hz)
+        if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
+            raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
+        self.online, self.period_s = online, 1.0 / r
+        self.thread_name = "compensator"
+        self.max_correction_m = float(max_correction_m)
+        self._lock = threading.Lock()
+        self._inputs: tuple | None = None
+        self._seq_in = 0
+        self._seq_done = 0
+        self._correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._estimate: WrenchEstimate | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.stats = CompensatorStats()
+
+    def submit(self, q_cmd_m, q_applied_m, tau_measured_n) -> None:
+        """Latest inputs (three 3-sequences: m, m, N); cheap, from the 1 kHz loop."""
+        inputs = (tuple(float(v) for v in q_cmd_m), tuple(float(v) for v in q_applied_m),
+                  tuple(float(v) for v in tau_measured_n))
+        with self._lock:
+            self._inputs = inputs
+            self._seq_in += 1
+
+    def correction(self) -> tuple[float, float, float]:
+        """The latest correction delta_q (3,) m: finite floats, (0, 0, 0) before the first step."""
+        return self._correction
+
+    def estimate(self) -> WrenchEstimate | None:
+        """The latest wrench estimate (for display: ``force_bds_n``, ``std``)."""
+        return self._estimate
+
+    def step(self) -> bool:
+        """One compensation on the latest inputs (what the thread does each period); True if it
+        produced a new correction.  Errors are counted and the last correction held."""
+        with self._lock:
+            inputs, seq = self._inputs, self._seq_in
+        if inputs is None or seq == self._seq_done:
+            return False
+        self._seq_done = seq
+        q_cmd, q_app, tau = (np.array(v) for v in inputs)
+        try:
+            out = self.online.step(q_cmd, q_app, tau)
+        except CbrError as exc:
+            name = type(exc).__name__
+            self.stats.errors[name] = self.stats.errors.get(name, 0) + 1
+            return False
+        dq = out.delta_q_m
+        if not np.all(np.isfinite(dq)) or float(np.abs(dq).max()) > self.max_correction_m:
+            self.stats.refused += 1
+            return False
+        self.stats.steps += 1
+        self.stats.compute_s.append(out.compute_s)
+        self._estimate = out.estimate
+        self._correction = (float(dq[0]), float(dq[1]), float(dq[2]))  # one reference assignment: atomic
+        return True
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """Offline acceptance over a trajectory: RMS tip errors against the unloaded truth of each command."""
+
+    rms_orientation_rad: float  #: with compensation
+    rms_position_m: float
+    rms_orientation_uncompensated_rad: float
+    rms_position_uncompensated_m: float
+    force_error_rms_n: float  #: RMS |estimated - true in-plane force|
+    compute_ms_p50: float  #: estimation + restoration step
+    steps: int
+    errors: dict
+
+    @property
+    def orientation_ratio(self) -> float:
+        return self.rms_orientation_uncompensated_rad / max(self.rms_orientation_rad, 1e-300)
+
+    @property
+    def position_ratio(self) -> float:
+        return self.rms_position_uncompensated_m / max(self.rms_position_m, 1e-300)
+
+
+def offline_trial(bends, load: TipLoad, target: str = "orientation", geometry: SubsegmentGeometry | None = None,
+                  kappa: float = 1.169, sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, seed: int = 0,
+                  settle_steps: int = 3) -> TrialResult:
+    """Simulate the compensation loop over ``bends`` ((N, 2) bending vectors rad, one per 1/100 s step).
+
+    Per step k: q_cmd = circular_q(b_k) (the slave's model, calibration ``kappa``, equal to
+    the plant's); applied q = q_cmd + delta_q(k-1); the truth under ``load`` gives the measured
+    forces (seeded noise ``sigma_tau_n``); the compensation step gives delta_q(k), applied from
+    step k+1.  The uncompensated run applies q_cmd itself.  Errors: rotation angle and
+    position distance of the loaded truth from the unloaded truth of q_cmd; the first
+    ``settle_steps`` (the correction starts at zero) are not counted.
+    """
+    if target not in COMPENSATION_TARGETS:
+        raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
+    B = np.asarray(bends, float)
+    if B.ndim != 2 or B.shape[1] != 2 or len(B) <= settle_steps or not np.all(np.isfinite(B)):
+        raise ParameterError("bends", B.shape, f"(N, 2) finite bending vectors, N > {settle_steps}")
+    g = geometry or SubsegmentGeometry()
+    truth_c = LoadedTruth(g, kappa, load, sigma_tau_n, seed)
+    truth_u = LoadedTruth(g, kappa, load, 0.0, seed)
+    online = OnlineCompensation(g, kappa, target, max(sigma_tau_n, 1e-4))
+    dq = np.zeros(3)
+    eo, ep, euo, eup, ef, times = [], [], [], [], [], []
+    errors: dict = {}
+    for k, b in enumerate(B):
+        q_cmd = circular_q(b, g, kappa)
+        tc = truth_c.solve(q_cmd + dq)
+        tu = truth_u.solve(q_cmd)
+        ref_p, ref_R = tu.unloaded_position_m, tu.unloaded_rotation
+        if k >= settle_steps:
+            eo.append(float(np.linalg.norm(rotvec_of(tc.rotation @ ref_R.T))))
+            ep.append(float(np.linalg.norm(tc.position_m - ref_p)))
+            euo.append(float(np.linalg.norm(rotvec_of(tu.rotation @ ref_R.T))))
+            eup.append(float(np.linalg.norm(tu.position_m - ref_p)))
+        try:
+            out = online.step(q_cmd, q_cmd + dq, tc.tau_measured_n)
+        except CbrError as exc:
+            errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
+            continue
+        dq = out.delta_q_m.copy()
+        times.append(out.compute_s)
+        f_true = wrench_from_bds(tc.force_bds_n, out.estimate.state.delta_rad)[0].force_n
+        ef.append(float(np.hypot(*(np.array(out.estimate.wrench.force_n) - np.array(f_true)))))
+    rms = lambda v: float(math.sqrt(np.mean(np.square(v)))) if v else math.nan  # noqa: E731
+    return TrialResult(rms(eo), rms(ep), rms(euo), rms(eup), rms(ef),
+                       float(np.median(times) * 1e3) if times else math.nan, len(B), errors)

@@ -1,0 +1,365 @@
+"""Tip loads for the simulated plant and its loaded truth (issue 10).  SI units, BDS frame.
+
+Tip loads (:class:`TipLoad`): a force (and moment) on the end disk as a function of
+the tip pose, in the base frame BDS:
+
+* :class:`ConstantForce`: a fixed force (N) at the primary's tip, e.g. a 0.5 N weight;
+* :class:`SpringContact`: a spring-like surface, the plane through ``point_m`` with
+  outward unit ``normal``: ``f = k * penetration * normal`` while the tip is behind
+  the plane (``penetration = (point - tip) . normal > 0``), zero otherwise;
+* :class:`NoLoad`.
+
+The planar model (:mod:`cbr.loads`) takes the load's component in the bending
+plane: force along ``x_s = z_b`` and ``y_s = -x_1``, moment about ``z_s``
+(:func:`cbr.estimation.wrench_from_bds`); the rest (force normal to the bending
+plane, moments about ``x_s``, ``y_s``) is reported as ``out_of_plane`` and dropped.
+
+The loaded truth (:class:`LoadedTruth`): for an applied command ``q`` the true
+lengths (:class:`cbr.compensation.ActuationModel` with the plant's calibration),
+the equilibrium under the load with those lengths held (:func:`cbr.loads.deflect`;
+a pose-dependent load by fixed-point iteration between pose and load), the tip
+pose, the true actuation forces (Eq. 34) and their measurement with seeded
+Gaussian noise.  One solve costs a few ms, so :class:`TruthThread` runs it at
+``rate_hz`` (default 200 Hz, >= 100 Hz) on the latest q and a 1 kHz reader
+interpolates: the pose offset (loaded minus unloaded pose, which the plant adds to
+its own unloaded pose) and the forces go linearly from the previous solve to the
+latest over one solve period after the latest arrives: continuous, one period of
+lag (measured in tests/test_compensation.py).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from cbr import loads as _L
+from cbr.compensation import ActuationModel
+from cbr.errors import CbrError, ConvergenceError, ParameterError
+from cbr.estimation import tau_of, wrench_from_bds
+from cbr.loads import LoadedSubsegment, PlanarWrench
+from cbr.params import SubsegmentGeometry
+from cbr.segment import rotation_bds_from_sps
+from cbr.subsegment import SubsegmentSolution
+
+__all__ = ["TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
+           "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of", "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
+
+TRUTH_RATE_HZ = 200.0
+DEFAULT_TAU_SIGMA_N = 0.01
+_FIXED_POINT_TOL_N = 1e-7
+_FIXED_POINT_ITER = 50
+
+
+class TipLoad:
+    """A tip load: ``wrench_bds(p, R) -> (force (3,) N, moment (3,) N m)`` in BDS for the tip pose
+    (position p (3,) m, rotation R (3, 3) of the end disk, both in BDS)."""
+
+    def wrench_bds(self, position_m: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+class NoLoad(TipLoad):
+    def wrench_bds(self, position_m, rotation):
+        return np.zeros(3), np.zeros(3)
+
+
+def _vec3(name: str, v, allowed: str) -> np.ndarray:
+    a = np.asarray(v, float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ParameterError(name, v, allowed)
+    return a
+
+
+class ConstantForce(TipLoad):
+    """A constant force ``force_n`` (3,) N (BDS) at the primary's tip, and an optional moment (3,) N m."""
+
+    def __init__(self, force_n, moment_nm=(0.0, 0.0, 0.0)):
+        self.force = _vec3("force_n", force_n, "a finite force (3,) in N, BDS")
+        self.moment = _vec3("moment_nm", moment_nm, "a finite moment (3,) in N m, BDS")
+
+    def wrench_bds(self, position_m, rotation):
+        return self.force.copy(), self.moment.copy()
+
+
+class SpringContact(TipLoad):
+    """A spring-like surface: the plane through ``point_m`` (3,) m with outward unit ``normal`` (3,)
+    (BDS), stiffness ``stiffness_n_m`` (N/m): ``f = k max(0, (point - tip) . normal) normal``."""
+
+    def __init__(self, point_m, normal, stiffness_n_m: float):
+        self.point = _vec3("point_m", point_m, "a finite point (3,) in m, BDS")
+        n = _vec3("normal", normal, "a finite non-zero normal (3,), BDS")
+        nn = float(np.linalg.norm(n))
+        if nn == 0.0:
+            raise ParameterError("normal", normal, "a non-zero normal (3,), BDS")
+        self.normal = n / nn
+        k = float(stiffness_n_m)
+        if not (math.isfinite(k) and k > 0.0):
+            raise ParameterError("stiffness_n_m", stiffness_n_m, "a finite stiffness > 0 N/m")
+        self.k = k
+
+    def penetration_m(self, position_m) -> float:
+        return float((self.point - np.asarray(position_m, float)) @ self.normal)
+
+    def wrench_bds(self, position_m, rotation):
+        d = self.penetration_m(position_m)
+        return (self.k * d * self.normal if d > 0.0 else np.zeros(3)), np.zeros(3)
+
+
+def pose_sps(state: LoadedSubsegment | SubsegmentSolution) -> tuple[np.ndarray, np.ndarray]:
+    """Tip (position (3,) m, rotation (3, 3)) of one subsegment in BDS (GCS as docs/conventions.md)."""
+    R_bs = rotation_bds_from_sps(state.delta_rad)
+    p = R_bs @ np.asarray(state.tip_position_sps_m, float)
+    a = state.alpha_rad
+    c, s = math.cos(-a), math.sin(-a)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return p, R_bs @ Rz @ R_bs.T
+
+
+def rotvec_of(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) rad of a rotation matrix (angle below pi)."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * float(np.linalg.norm(w))
+    c = 0.5 * (float(np.trace(R)) - 1.0)
+    ang = math.atan2(s, c)
+    return w * (0.5 * ang / s) if s > 1e-12 else 0.5 * w
+
+
+def _rotmat(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    th = float(np.linalg.norm(v))
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """The plant's true state for an applied command under a tip load.  SI units, BDS unless named."""
+
+    q_m: np.ndarray  #: (3,) applied command
+    lengths_m: np.ndarray  #: (3,) true secondary lengths
+    state: LoadedSubsegment  #: loaded equilibrium (lengths held)
+    unloaded: SubsegmentSolution  #: the equilibrium the same command gives without load
+    position_m: np.ndarray  #: (3,) loaded tip position
+    rotation: np.ndarray  #: (3, 3) loaded tip orientation
+    unloaded_position_m: np.ndarray
+    unloaded_rotation: np.ndarray
+    wrench: PlanarWrench  #: the in-plane load, SPS of the loaded state
+    out_of_plane: np.ndarray  #: (3,) dropped part: force along z_s (N), moments about x_s, y_s (N m)
+    force_bds_n: np.ndarray  #: (3,) the load's full force
+    tau_n: np.ndarray  #: (3,) true actuation forces (Eq. 34)
+    tau_measured_n: np.ndarray  #: (3,) tau plus seeded Gaussian noise
+    iterations: int  #: fixed-point iterations between pose and load
+    solve_s: float  #: wall time of the solve
+
+    @property
+    def deflection_m(self) -> np.ndarray:
+        return self.position_m - self.unloaded_position_m
+
+    @property
+    def deflection_rotvec(self) -> np.ndarray:
+        """(3,) rotation vector of rotation @ unloaded_rotation^T (BDS), rad."""
+        return rotvec_of(self.rotation @ self.unloaded_rotation.T)
+
+
+class LoadedTruth:
+    """The plant's loaded truth for one subsegment (module docstring).
+
+    ``geometry``; ``kappa``: the plant's calibration; ``load``: a :class:`TipLoad`;
+    ``sigma_tau_n``: load-cell noise (N); ``seed``: of that noise.
+    """
+
+    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, load: TipLoad | None = None,
+                 sigma_tau_n: float = DEFAULT_TAU_SIGMA_N, seed: int = 0):
+        self.geometry = geometry or SubsegmentGeometry()
+        self.actuation = ActuationModel(self.geometry, kappa, tol_rad=1e-10)
+        self.load = load or NoLoad()
+        s = float(sigma_tau_n)
+        if not (math.isfinite(s) and s >= 0.0):
+            raise ParameterError("sigma_tau_n", sigma_tau_n, "a finite noise >= 0 N")
+        self.sigma = s
+        self.rng = np.random.default_rng(seed)
+        self._prev: LoadedSubsegment | None = None
+        self._prev_unloaded: SubsegmentSolution | None = None
+
+    def _planar(self, p, R, delta):
+        f, m = self.load.wrench_bds(p, R)
+        w, oop = wrench_from_bds(f, delta, m)
+        return w, oop, f
+
+    def _deflect(self, L, w, start, s0) -> LoadedSubsegment:
+        """deflect from ``start``, else from the unloaded solution ``s0``.  (A ZeroDivisionError of
+        cbr.elliptic's plain-float path at a turning point exactly on a base is a failed start too.)"""
+        for st in ((start, s0) if start is not s0 else (s0,)):
+            try:
+                return _L.deflect(L, w, self.geometry, start=st)
+            except (ConvergenceError, ZeroDivisionError) as exc:
+                err = exc
+        if isinstance(err, ZeroDivisionError):
+            raise ConvergenceError("loaded truth: singular partial (turning point on a base)", math.nan, 0,
+                                   s0.alpha_rad) from err
+        raise err
+
+    def solve(self, q_m) -> TruthSample:
+        """True loaded state for the applied command ``q_m`` (3,) m.
+
+        Raises ParameterError (straight), LoadLimitError / BucklingError / ConvergenceError.
+        """
+        t0 = time.perf_counter()
+        bd = self.actuation.unloaded(q_m, self._prev_unloaded)
+        s0, L = bd.solution, bd.lengths_m
+        self._prev_unloaded = s0
+        p0, R0 = pose_sps(s0)
+        start = self._prev if self._prev is not None else s0
+        if isinstance(start, LoadedSubsegment) and np.abs(start.length_m[:3] - L).max() > 50e-6:
+            start = s0
+        p, R, delta = p0, R0, s0.delta_rad
+        if isinstance(start, LoadedSubsegment):
+            p, R = pose_sps(start)
+            delta = start.delta_rad
+        w, oop, f = self._planar(p, R, delta)
+        it = 0
+        for it in range(1, _FIXED_POINT_ITER + 1):
+            st = self._deflect(L, w, start, s0)
+            p, R = pose_sps(st)
+            w_new, oop, f = self._planar(p, R, st.delta_rad)
+            change = max(abs(w_new.force_n[0] - w.force_n[0]), abs(w_new.force_n[1] - w.force_n[1]),
+                         abs(w_new.moment_nm - w.moment_nm) / self.geometry.length_m)
+            start = st
+            w = w_new
+            if change < _FIXED_POINT_TOL_N:
+                break
+        else:
+            raise ConvergenceError("loaded truth: pose and contact load did not settle (a stiff contact?)",
+                                   change, _FIXED_POINT_ITER, st.alpha_rad)
+        self._prev = st
+        tau = tau_of(st)
+        noisy = tau + self.sigma * self.rng.standard_normal(3) if self.sigma > 0 else tau.copy()
+        return TruthSample(np.asarray(q_m, float).copy(), L, st, s0, p, R, p0, R0, st.wrench, oop, f, tau, noisy, it,
+                           time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class TruthReading:
+    """What the 1 kHz plant reads from :class:`TruthThread` at one tick (interpolated)."""
+
+    deflection_m: tuple[float, float, float]  #: add to the unloaded tip position (BDS)
+    deflection_rotvec: tuple[float, float, float]  #: rotate the unloaded tip orientation by this (BDS, left)
+    tau_n: tuple[float, float, float]  #: true actuation forces (no noise: add it per tick)
+    lengths_m: tuple[float, float, float]
+    q_m: tuple[float, float, float]  #: the command the latest solve was for
+    age_s: float  #: time since the latest solve was published
+
+    def apply(self, position_m, rotation):
+        """(position (3,), rotation (3, 3)) of the loaded tip from an unloaded pose (BDS)."""
+        p = np.asarray(position_m, float) + np.array(self.deflection_m)
+        return p, _rotmat(self.deflection_rotvec) @ np.asarray(rotation, float)
+
+
+class PeriodicThread:
+    """A daemon thread calling ``self.step()`` every ``period_s`` (absolute deadlines; an overrun
+    re-bases the schedule instead of bursting).  Subclasses set ``period_s`` and ``thread_name``."""
+
+    period_s = 0.01
+    thread_name = "periodic"
+
+    def _run(self) -> None:
+        nxt = time.monotonic()
+        while not self._stop.is_set():
+            self.step()
+            nxt += self.period_s
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                nxt = time.monotonic()
+
+    def start(self):
+        self._stop = getattr(self, "_stop", None) or threading.Event()
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread and wait for it (at most ``timeout_s``)."""
+        self._stop.set()
+        thread = getattr(self, "_thread", None)
+        if thread is not None:
+            thread.join(timeout_s)
+
+
+class TruthThread(PeriodicThread):
+    """Runs :meth:`LoadedTruth.solve` at ``rate_hz`` on the latest command; :meth:`read` interpolates.
+
+    Thread-safe latest-value exchange (a lock around two small assignments).  A failed
+    solve keeps the last sample and is counted by error type in ``errors``.
+    """
+
+    def __init__(self, truth: LoadedTruth, rate_hz: float = TRUTH_RATE_HZ):
+        r = float(rate_hz)
+        if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
+            raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
+        self.truth, self.period_s = truth, 1.0 / r
+        self.thread_name = "loaded-truth"
+        self._lock = threading.Lock()
+        self._q: np.ndarray | None = None
+        self._samples: list[tuple[float, TruthSample]] = []  # (publication time, sample), last two
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.solves = 0
+        self.errors: dict[str, int] = {}
+        self.solve_times_s: list[float] = []
+
+    def set_q(self, q_m) -> None:
+        q = np.asarray(q_m, float)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise ParameterError("q_m", q_m, "3 finite actuation values in m")
+        with self._lock:
+            self._q = q.copy()
+
+    def step(self) -> TruthSample | None:
+        """One solve on the latest command (what the thread does each period); None without a command."""
+        with self._lock:
+            q = self._q
+        if q is None:
+            return None
+        try:
+            s = self.truth.solve(q)
+        except CbrError as exc:
+            name = type(exc).__name__
+            self.errors[name] = self.errors.get(name, 0) + 1
+            return None
+        self.solves += 1
+        self.solve_times_s.append(s.solve_s)
+        with self._lock:
+            self._samples = (self._samples + [(time.monotonic(), s)])[-2:]
+        return s
+
+    def read(self, now_s: float | None = None) -> TruthReading | None:
+        """Interpolated truth at ``now_s`` (time.monotonic()); None before the first solve."""
+        with self._lock:
+            samples = list(self._samples)
+        if not samples:
+            return None
+        t = time.monotonic() if now_s is None else now_s
+        t1, s1 = samples[-1]
+        if len(samples) == 1:
+            a, s0 = 1.0, s1
+        else:
+            t0, s0 = samples[0]
+            a = min(1.0, max(0.0, (t - t1) / max(t1 - t0, 1e-9)))
+        d0, d1 = s0.deflection_m, s1.deflection_m
+        r0, r1 = s0.deflection_rotvec, s1.deflection_rotvec
+        lerp = lambda x, y: tuple(float(v) for v in (1.0 - a) * x + a * y)  # noqa: E731
+        return TruthReading(lerp(d0, d1), lerp(r0, r1), lerp(s0.tau_n, s1.tau_n), lerp(s0.lengths_m, s1.lengths_m),
+                            tuple(float(v) for v in s1.q_m), t - t1)
+
+    def stats(self) -> dict:
+        ts = np.array(self.solve_times_s) if self.solve_times_s else np.array([math.nan])
+        return {"solves": self.solves, "errors": dict(self.errors), "rate_hz": 1.0 / self.period_s,
+                "solve_ms_p50": float(np.median(ts) * 1e3), "solve_ms_p99": float(np.percentile(ts, 99) * 1e3)}

@@ -1,0 +1,238 @@
+"""Online compensation of a tip load (cbr.compensation, teleop.tip_load, teleop.compensator; issue 10).
+
+Checked against the truth independently: a compensated command is fed back through the loaded
+deflection (cbr.loads.deflect) and must give the unloaded orientation / position; the offline
+acceptance loop (estimate -> restore -> truth) must cut the RMS error >= 5x under 0.5 N and
+change nothing measurable without load.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+import cbr
+from cbr import compensation as C
+from cbr import loads
+from cbr.loads import PlanarWrench
+from teleop import compensator as TC
+from teleop import tip_load as TL
+
+GEOM = cbr.SubsegmentGeometry()
+KAPPA = 1.169
+LOAD = PlanarWrench((0.1, -0.5))
+
+
+def _b(theta_deg, delta_deg):
+    t, d = math.radians(theta_deg), math.radians(delta_deg)
+    return (t * math.cos(d), t * math.sin(d))
+
+
+def _trajectory(n=40, theta0=30.0, delta0=15.0):
+    """n steps at 100 Hz: the bend swings 5 deg at 1 Hz while the plane turns at 45 deg/s."""
+    t = np.arange(n) / 100.0
+    th = np.radians(theta0 + 5.0 * np.sin(2 * math.pi * t))
+    de = np.radians(delta0) + np.radians(45.0) * t
+    return np.stack([th * np.cos(de), th * np.sin(de)], axis=1)
+
+
+# ---------------------------------------------------------------------------
+# Actuation model
+# ---------------------------------------------------------------------------
+
+def test_actuation_model_round_trip_and_mode1():
+    act = C.ActuationModel(GEOM, KAPPA, tol_rad=1e-10)
+    q = TC.circular_q(_b(40, 70), GEOM, KAPPA)
+    bd = act.unloaded(q)
+    L = bd.lengths_m
+    # differential part of the lengths = q / kappa; the exact mode-1 solution has these lengths
+    P = np.eye(3) - np.ones((3, 3)) / 3
+    assert np.abs(P @ (L - GEOM.length_m - q / KAPPA)).max() < 1e-15
+    assert np.abs(bd.solution.length_m[:3] - L).max() < 1e-12
+    assert abs(bd.solution.f_n[3]) < 1e-9  # mode 1: primary force-free
+    assert np.abs(act.command(L) - q).max() < 1e-12
+    # a commanded common mode adds to the lengths
+    assert np.abs(act.lengths(q + 1e-5) - (L + 1e-5 / KAPPA)).max() < 1e-12
+
+
+def test_actuation_model_refuses_straight():
+    with pytest.raises(cbr.ParameterError):
+        C.ActuationModel(GEOM, KAPPA).unloaded(np.zeros(3))
+
+
+# ---------------------------------------------------------------------------
+# Restoration step
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("target", C.COMPENSATION_TARGETS)
+def test_restored_command_restores_the_target_under_the_load(target):
+    act = C.ActuationModel(GEOM, KAPPA)
+    truth = C.ActuationModel(GEOM, KAPPA, tol_rad=1e-10)
+    comp = C.Compensator(act, target)
+    for k in range(4):
+        q = TC.circular_q(_b(30 + k, 15 + 3 * k), GEOM, KAPPA)
+        res = comp.step(q, LOAD)
+        ref = truth.unloaded(q)
+        d = loads.deflect(truth.lengths(res.q_m), LOAD, GEOM, start=ref.solution)
+        # the controller's bends are refined quasi-Newton iterates (tol_rad 1e-4): within 1e-6 rad
+        if target == "orientation":
+            assert abs(d.alpha_rad - ref.solution.alpha_rad) < 1e-6
+            assert abs(d.delta_rad - ref.solution.delta_rad) < 1e-6
+        else:
+            assert np.abs(d.tip_position_sps_m - ref.solution.tip_position_sps_m).max() < 3e-8
+            assert abs(d.delta_rad - ref.solution.delta_rad) < 1e-6
+        assert res.warm == (k > 0)
+        # uncompensated, the load moves the tip by far more
+        d0 = loads.deflect(ref.lengths_m, LOAD, GEOM, start=ref.solution)
+        assert abs(d0.alpha_rad - ref.solution.alpha_rad) > 1e-3
+
+
+def test_zero_wrench_changes_nothing():
+    comp = C.Compensator(C.ActuationModel(GEOM, KAPPA))
+    for k in range(3):
+        res = comp.step(TC.circular_q(_b(25 + k, 100), GEOM, KAPPA), PlanarWrench())
+        assert np.abs(res.delta_q_m).max() < 1e-10
+
+
+def test_mode1_resolution_gives_the_same_orientation():
+    """Eq. (23) with mode 1 (the paper's redundancy resolution) instead of the held common mode:
+    other lengths (another pretension), the same restored orientation."""
+    q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    a = C.Compensator(C.ActuationModel(GEOM, KAPPA)).step(q, LOAD)
+    b = C.Compensator(C.ActuationModel(GEOM, KAPPA), resolution=cbr.mode1()).step(q, LOAD)
+    assert abs(a.restored.alpha_rad - b.restored.alpha_rad) < 1e-10
+    assert np.abs(a.lengths_m - b.lengths_m).max() > 1e-7
+    assert abs(float(np.sum(a.lengths_m)) - float(np.sum(a.unloaded.lengths_m))) < 1e-12
+
+
+def test_failure_is_typed_and_carries_the_command():
+    comp = C.Compensator(C.ActuationModel(GEOM, KAPPA))
+    q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    with pytest.raises(C.CompensationError) as info:
+        comp.step(q, PlanarWrench((-400.0, 0.0)))  # pushes every backbone past its buckling load
+    assert info.value.q_cmd_m == tuple(q) and isinstance(info.value.cause, cbr.CbrError)
+    with pytest.raises(cbr.ParameterError):
+        comp.step((0.0, float("nan"), 0.0), LOAD)
+
+
+# ---------------------------------------------------------------------------
+# Tip loads and the loaded truth
+# ---------------------------------------------------------------------------
+
+def test_spring_contact_force():
+    c = TL.SpringContact((0.0, 0.0, 0.02), (0.0, 0.0, -2.0), 300.0)
+    f, m = c.wrench_bds(np.array([0.0, 0.0, 0.025]), np.eye(3))
+    assert np.allclose(f, [0.0, 0.0, -1.5]) and not m.any()
+    f, _ = c.wrench_bds(np.array([0.0, 0.0, 0.015]), np.eye(3))
+    assert not f.any()
+    with pytest.raises(cbr.ParameterError):
+        TL.SpringContact((0, 0, 0), (0, 0, 0), 1.0)
+
+
+def test_truth_under_contact_is_a_fixed_point_and_seeded():
+    """The contact force at the loaded pose is the force the equilibrium was solved with; the
+    noise is reproducible from its seed; the out-of-plane part is reported."""
+    q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    p0, _ = TL.pose_sps(C.ActuationModel(GEOM, KAPPA).unloaded(q).solution)
+    normal = np.array([-1.0, 0.0, -0.3])
+    contact = TL.SpringContact(p0 + 1e-3 * normal / np.linalg.norm(normal), normal, 400.0)  # 1 mm deep
+    a = TL.LoadedTruth(GEOM, KAPPA, contact, 0.01, seed=5).solve(q)
+    b = TL.LoadedTruth(GEOM, KAPPA, contact, 0.01, seed=5).solve(q)
+    f_at_pose, _ = contact.wrench_bds(a.position_m, a.rotation)
+    assert np.abs(f_at_pose - a.force_bds_n).max() < 1e-6
+    w, oop = cbr.estimation.wrench_from_bds(f_at_pose, a.state.delta_rad)
+    assert np.abs(np.array(w.force_n) - a.wrench.force_n).max() < 1e-6
+    assert 0.2 < float(np.linalg.norm(a.force_bds_n)) < 0.4  # 400 N/m x (1 mm less the deflection)
+    assert np.array_equal(a.tau_measured_n, b.tau_measured_n) and not np.array_equal(a.tau_measured_n, a.tau_n)
+    assert abs(float(np.linalg.norm(oop)) - abs(float(f_at_pose @ TL.rotation_bds_from_sps(a.state.delta_rad)[:, 2]))) < 1e-12
+
+
+def test_truth_thread_interpolates_between_solves():
+    truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
+    th = TL.TruthThread(truth, 200.0)
+    assert th.read() is None
+    th.set_q(TC.circular_q(_b(30, 15), GEOM, KAPPA))
+    s0 = th.step()
+    th.set_q(TC.circular_q(_b(32, 18), GEOM, KAPPA))
+    s1 = th.step()
+    t0, t1 = th._samples[0][0], th._samples[1][0]
+    dt = t1 - t0
+    mid = th.read(t1 + 0.5 * dt)
+    assert np.allclose(mid.tau_n, 0.5 * (s0.tau_n + s1.tau_n), atol=1e-12)
+    end = th.read(t1 + 3 * dt)
+    assert np.allclose(end.deflection_m, s1.deflection_m, atol=1e-15)
+    p, R = end.apply(s1.unloaded_position_m, s1.unloaded_rotation)
+    assert np.abs(p - s1.position_m).max() < 1e-12 and np.abs(R - s1.rotation).max() < 1e-9
+    # in a thread: it keeps solving the latest command; a failing command is counted, not raised
+    th.start()
+    time.sleep(0.3)
+    th.set_q(np.zeros(3))  # straight: no loaded model
+    time.sleep(0.1)
+    th.stop()
+    st = th.stats()
+    assert st["solves"] >= 3 and st["errors"].get("ParameterError", 0) >= 1
+
+
+# ---------------------------------------------------------------------------
+# The compensator thread
+# ---------------------------------------------------------------------------
+
+def test_compensator_thread_holds_on_errors_and_never_gives_nan():
+    ct = TC.CompensatorThread(TC.OnlineCompensation(GEOM, KAPPA, "orientation"), 100.0)
+    assert ct.correction() == (0.0, 0.0, 0.0) and not ct.step()
+    truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=2)
+    q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    s = truth.solve(q)
+    ct.submit(q, q, s.tau_measured_n)
+    assert ct.step()
+    good = ct.correction()
+    assert all(math.isfinite(v) for v in good) and max(abs(v) for v in good) > 1e-6
+    assert not ct.step()  # nothing new submitted
+    ct.submit(q, q, (float("nan"), 0.0, 0.0))
+    assert not ct.step() and ct.correction() == good
+    ct.submit(np.zeros(3), np.zeros(3), s.tau_measured_n)  # straight
+    assert not ct.step() and ct.correction() == good
+    assert ct.stats.errors.get("ParameterError", 0) == 2
+    ct.max_correction_m = 1e-9
+    ct.submit(q, q, s.tau_measured_n)
+    assert not ct.step() and ct.stats.refused == 1 and ct.correction() == good
+    assert ct.estimate() is not None and ct.estimate().force_bds_n.shape == (3,)
+
+
+# ---------------------------------------------------------------------------
+# Acceptance, offline: the loop at 100 Hz without zenoh
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("target", C.COMPENSATION_TARGETS)
+def test_offline_loop_cuts_the_error_five_times_under_half_a_newton(target):
+    res = TC.offline_trial(_trajectory(), TL.ConstantForce((0.5, 0.0, 0.0)), target, GEOM, KAPPA, 0.01, seed=3)
+    assert not res.errors
+    if target == "orientation":
+        assert res.orientation_ratio >= 5.0, res
+        assert res.rms_orientation_uncompensated_rad > math.radians(0.1)
+    else:
+        assert res.position_ratio >= 5.0, res
+        assert res.rms_position_uncompensated_m > 0.2e-3
+    assert res.force_error_rms_n < 0.1
+
+
+def test_offline_loop_under_contact():
+    """A spring-like surface x_b = 7 mm (the tip reaches 6.4-8.9 mm): the load follows the pose."""
+    B = _trajectory(30, delta0=0.0)
+    contact = TL.SpringContact((0.007, 0.0, 0.0), (-1.0, 0.0, 0.0), 300.0)
+    res = TC.offline_trial(B, contact, "orientation", GEOM, KAPPA, 0.01, seed=4)
+    assert not res.errors and res.orientation_ratio >= 5.0, res
+
+
+def test_offline_loop_without_load_changes_nothing_measurable():
+    """No load: with the estimator's noise only (0.01 N) the compensated pose stays within a tenth of
+    the tracker's noise (0.2 deg, 0.1 mm) of the uncompensated one; without noise, within 1e-5 rad
+    and 0.1 um (the controller's actuation model is a refined quasi-Newton iterate, tol 1e-4 rad)."""
+    res = TC.offline_trial(_trajectory(20), TL.NoLoad(), "orientation", GEOM, KAPPA, 0.01, seed=6)
+    assert res.rms_orientation_uncompensated_rad < 1e-8 and res.rms_position_uncompensated_m < 1e-9
+    assert res.rms_orientation_rad < math.radians(0.02) and res.rms_position_m < 0.01e-3
+    quiet = TC.offline_trial(_trajectory(10), TL.NoLoad(), "orientation", GEOM, KAPPA, 0.0, seed=6)
+    assert quiet.rms_orientation_rad < 1e-5 and quiet.rms_position_m < 1e-7
