@@ -47,12 +47,14 @@ def _bend(i: int, K: int) -> np.ndarray:
 
 
 def bench_frame(scene: RobotScene, n: int = 300) -> dict:
-    """Frames drawn back to back (each one a new state): wall and CPU ms per frame."""
+    """Frames drawn back to back (each one a new state, each waiting for the server's answer): wall and
+    CPU ms per frame."""
     wall, cpu = [], []
     for i in range(n):
         f = Frame(bending_rad=_bend(10 * i, scene.K), tip=((0.0, 0.0, 0.03 + 1e-6 * i), (1.0, 0.0, 0.0, 0.0)))
         t0, c0 = time.perf_counter(), time.thread_time()
         scene.draw(f)
+        scene.client.flush()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.thread_time() - c0)
     return {"wall_ms": 1e3 * float(np.median(wall)), "cpu_ms": 1e3 * float(np.median(cpu))}
@@ -148,8 +150,9 @@ def main() -> None:
 
         def rate_row(label: str, st: dict) -> tuple[str, str]:
             return (label, f"{st['rate_hz']:.1f} Hz achieved (target 30), update {st['update_ms']['p50']:.2f} ms "
-                           f"wall / {st['update_cpu_ms']['p50']:.2f} ms CPU, request {st['request_ms']['p50']:.2f} ms "
-                           f"(p50), {st['frames']} frames, {st['superseded']} superseded")
+                           f"wall / {st['update_cpu_ms']['p50']:.2f} ms CPU, server answer {st['request_ms']['p50']:.2f} "
+                           f"ms (p50), {st['frames']} frames, {st['superseded']} superseded, "
+                           f"{st['server_busy']} ticks the server was busy")
 
         rows.append(rate_row("30 Hz thread, 1 kHz producer", bench_rate(scene, a.seconds)))
         if a.browser:

@@ -26,7 +26,9 @@ segment 0's BDS) puts the markers in the BDS.
 Rates.  The drawing loop runs at ``rate_hz`` (default 30 Hz) in its own thread
 or process and draws only the newest message of each topic (older ones are
 counted as superseded and never decoded): a slow viewer drops frames, it never
-queues them.  A frame that changed nothing is not sent.  ``teleop session
+queues them.  A frame that changed nothing is not sent, and a frame is not sent
+either while the server has not answered the previous one (it is drawn, newer,
+on the next tick): the loop never waits for the server.  ``teleop session
 --viz`` runs ``teleop viz`` as one more process that only subscribes, so the
 control loop never waits for it; if it dies the session goes on.
 
@@ -34,8 +36,8 @@ The meshcat server (``MeshcatServer``) is meshcat's own ZMQ/WebSocket bridge
 run as a child process whose web server and ZMQ socket both bind 127.0.0.1 only
 (meshcat's ``meshcat-server`` listens on every interface: tornado's
 ``listen(port)`` without an address).  The child dies with its parent
-(``PR_SET_PDEATHSIG`` and a parent poll).  Every ZMQ request has a send and a
-receive timeout (``ZMQ_TIMEOUT_S``) and ``LINGER`` 0, so a dead or stuck server
+(``PR_SET_PDEATHSIG`` and a parent poll).  Every ZMQ request has a send and an
+answer timeout (``ZMQ_TIMEOUT_S``) and ``LINGER`` 0, so a dead or stuck server
 raises :class:`ViewerError` instead of hanging the node.
 
 For replay (or any in-process producer): build a :class:`RobotScene`, wrap it
@@ -262,12 +264,15 @@ class MeshcatServer:
 # ====================================================================== client
 
 class MeshcatClient:
-    """meshcat's ZMQ client (``meshcat.visualizer.ViewerWindow``'s protocol) with timeouts.
+    """A client of meshcat's ZMQ protocol (``meshcat.visualizer.ViewerWindow``'s) with timeouts, usable as
+    ``meshcat.Visualizer(window=client)``.
 
-    Usable as ``meshcat.Visualizer(window=client)``.  Every request waits at
-    most ``timeout_s`` to be sent and ``timeout_s`` for the answer; a request
-    that times out raises :class:`ViewerError` and the client stays failed
-    (``failed``), since a REQ socket cannot send again before its answer.
+    A DEALER socket talks to the server's REP socket (an empty delimiter frame first), so that a drawing
+    loop need not wait for the answer: :meth:`send` waits for it (and for any earlier one), at most
+    ``timeout_s``; :meth:`send_nowait`, the per-frame path, keeps at most one request in flight and
+    returns False (the caller drops that frame and draws a newer one later) while the server has not
+    answered the previous one.  Any request unanswered after ``timeout_s`` raises :class:`ViewerError`,
+    and the client stays failed (``failed``).  ``request_s``: send-to-answer times (s).
     """
 
     def __init__(self, zmq_url: str, timeout_s: float = ZMQ_TIMEOUT_S, web_url: str | None = None):
@@ -276,42 +281,92 @@ class MeshcatClient:
         self.zmq_url = zmq_url
         self.timeout_s = float(timeout_s)
         self._ctx = zmq.Context.instance()
-        self._sock = self._ctx.socket(zmq.REQ)
-        ms = int(self.timeout_s * 1000)
-        self._sock.setsockopt(zmq.RCVTIMEO, ms)
-        self._sock.setsockopt(zmq.SNDTIMEO, ms)
+        self._sock = self._ctx.socket(zmq.DEALER)
+        self._sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
         self._sock.setsockopt(zmq.LINGER, 0)
         self._sock.connect(zmq_url)
         self.failed: str | None = None
         self.requests = 0
-        #: duration of the recent requests (s): send, the server's work, the answer
+        self.busy = 0  # send_nowait calls refused because the previous request was unanswered
+        self._pending: float | None = None  # perf_counter time of the request in flight
         self.request_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self.web_url = web_url if web_url is not None else self._request([b"url"]).decode()
 
-    def _request(self, frames: list[bytes]) -> bytes:
-        if self.failed:
-            raise ViewerError(self.failed)
-        t0 = time.perf_counter()
+    def _fail(self, why: str) -> None:
+        self.failed = f"the meshcat server at {self.zmq_url} {why}"
+        raise ViewerError(self.failed)
+
+    def _collect(self, wait_s: float) -> bytes | None:
+        """The answer to the request in flight, waiting at most ``wait_s``; None if it has not come yet."""
+        assert self._pending is not None
         try:
-            self._sock.send_multipart(frames)
-            reply = self._sock.recv()
-        except self._zmq.Again:
-            self.failed = f"the meshcat server at {self.zmq_url} did not answer within {self.timeout_s:g} s"
-            raise ViewerError(self.failed) from None
+            if not self._sock.poll(max(0, int(wait_s * 1000))):
+                if time.perf_counter() - self._pending > self.timeout_s:
+                    self._fail(f"did not answer within {self.timeout_s:g} s")
+                return None
+            reply = self._sock.recv_multipart()[-1]
         except self._zmq.ZMQError as exc:
-            self.failed = f"the meshcat server at {self.zmq_url}: {exc}"
-            raise ViewerError(self.failed) from None
-        self.requests += 1
-        self.request_s.append(time.perf_counter() - t0)
+            self._fail(f"failed: {exc}")
+        self.request_s.append(time.perf_counter() - self._pending)
+        self._pending = None
         return reply
 
-    def send(self, command: Any) -> None:
-        """Send one meshcat command (``SetObject``, ``SetTransform``, ``SetProperty``, ``Delete`` ...)."""
+    def _wait(self) -> bytes:
+        reply = self._collect(self.timeout_s)
+        if reply is None:
+            self._fail(f"did not answer within {self.timeout_s:g} s")
+        return reply
+
+    def _send(self, frames: list[bytes]) -> None:
+        try:
+            self._sock.send_multipart([b""] + frames)
+        except self._zmq.Again:
+            self._fail(f"took no request within {self.timeout_s:g} s")
+        except self._zmq.ZMQError as exc:
+            self._fail(f"failed: {exc}")
+        self._pending = time.perf_counter()
+        self.requests += 1
+
+    def _request(self, frames: list[bytes]) -> bytes:
+        """Send and wait for the answer (after the answer of any request in flight)."""
+        if self.failed:
+            raise ViewerError(self.failed)
+        self.flush()
+        self._send(frames)
+        return self._wait()
+
+    @staticmethod
+    def _frames(command: Any) -> list[bytes]:
         import umsgpack
         d = command.lower()
-        reply = self._request([d["type"].encode(), d["path"].encode(), umsgpack.packb(d)])
+        return [d["type"].encode(), d["path"].encode(), umsgpack.packb(d)]
+
+    @staticmethod
+    def _check(reply: bytes) -> None:
         if reply != b"ok":
-            raise ViewerError(f"the meshcat server refused {d['type']} {d['path']}: {reply[:200]!r}")
+            raise ViewerError(f"the meshcat server refused a command: {reply[:200]!r}")
+
+    def send(self, command: Any) -> None:
+        """Send one meshcat command (``SetObject``, ``SetTransform``, ``SetProperty``, ``Delete`` ...) and wait."""
+        self._check(self._request(self._frames(command)))
+
+    def send_nowait(self, command: Any) -> bool:
+        """Send a command unless the previous one is still unanswered (then False: nothing sent)."""
+        if self.failed:
+            raise ViewerError(self.failed)
+        if self._pending is not None:
+            reply = self._collect(0.0)
+            if reply is None:
+                self.busy += 1
+                return False
+            self._check(reply)
+        self._send(self._frames(command))
+        return True
+
+    def flush(self) -> None:
+        """Wait (at most ``timeout_s``) for the answer to the request in flight, if any."""
+        if self._pending is not None:
+            self._check(self._wait())
 
     def get_scene(self) -> str:
         """The scene as one static HTML page (meshcat's ``static_html``)."""
@@ -549,6 +604,8 @@ class RobotScene:
             import meshcat
         from cbr.base import transform_from_position_rpy
         self.mg, self._MeshData, self._Group = _meshcat_classes()
+        from meshcat.commands import SetObject
+        self._SetObject = SetObject
         self.description = description
         self.client = client
         self.vis = meshcat.Visualizer(window=client)
@@ -733,8 +790,9 @@ class RobotScene:
             return sent
         opaque, glass = self.frame_meshes()
         I = np.eye(4)
-        self.vis[NODE_CONTINUUM].set_object(self._Group([(self._MeshData(opaque), self._mat_opaque, I),
-                                                         (self._MeshData(glass), self._mat_glass, I)]))
+        group = self._Group([(self._MeshData(opaque), self._mat_opaque, I), (self._MeshData(glass), self._mat_glass, I)])
+        if not self.client.send_nowait(self._SetObject(group, path=self.vis[NODE_CONTINUUM].path)):
+            return sent  # the server is still busy with the last frame: this one is dropped, a newer one follows
         self._dirty = False
         self.frames_sent += 1
         return sent + 1
@@ -926,7 +984,8 @@ class VizNode:
                 "request_ms": {"p50": _pct(req, 50), "p99": _pct(req, 99)},
                 "update_cpu_ms": {"p50": _pct([x * 1e3 for x in self.update_cpu_s], 50)},
                 "received": dict(self.received), "superseded": self.superseded, "invalid": dict(self.invalid),
-                "meshcat_requests": self.scene.client.requests, "error": self.error,
+                "meshcat_requests": self.scene.client.requests, "server_busy": self.scene.client.busy,
+                "error": self.error,
                 "warnings": list(self.scene.warnings)}
 
 
