@@ -75,6 +75,8 @@ __all__ = [
     "QP_TOLERANCE",
     "STALL_STEP",
     "MIN_STEP_SCALE",
+    "STALL_WINDOW",
+    "STALL_DECREASE_M",
 ]
 
 #: Limits are enforced this far inside (m for strokes, rad for bending), so rounding never crosses them.
@@ -87,6 +89,11 @@ QP_TOLERANCE = 1e-14
 STALL_STEP = 1e-14
 #: :meth:`DifferentialIK.solve` stops (not converged) when its line search shortens a step below this fraction.
 MIN_STEP_SCALE = 1e-6
+#: :meth:`DifferentialIK.solve` stops (not converged) when the weighted error fell by less than
+#: ``STALL_DECREASE_M`` over the last ``STALL_WINDOW`` accepted steps: a stationary point reached along a
+#: curved limit (the bending disk), where steps slide back and forth along it with vanishing gains.
+STALL_WINDOW = 50
+STALL_DECREASE_M = 1e-10
 #: Bisection iterations of the final backtracking (exact limit check), used only in rare corner cases.
 BACKTRACK_ITERATIONS = 40
 
@@ -478,9 +485,10 @@ class DifferentialIK:
         steps; ``rejected_steps`` counts the retries (0 when the plain steps
         decrease the error by themselves).  Stops, not converged, at a
         stationary point (the closest feasible configuration of an unreachable
-        target): when the step scale falls below ``MIN_STEP_SCALE`` or a step
-        moves every coordinate less than ``STALL_STEP``; or after ``max_iter``
-        steps.  ``steps`` holds every accepted step when ``keep_steps``.
+        target): when the step scale falls below ``MIN_STEP_SCALE``, a step
+        moves every coordinate less than ``STALL_STEP``, or the weighted error
+        fell by less than ``STALL_DECREASE_M`` over the last ``STALL_WINDOW``
+        accepted steps; or after ``max_iter`` steps.  ``steps`` holds every accepted step when ``keep_steps``.
         """
         tol_o = tol if tol_orientation_rad is None else tol_orientation_rad
         q = np.array(q_base0, dtype=float)
@@ -490,6 +498,7 @@ class DifferentialIK:
         rejected = 0
         scale = 1.0
         ep, eo, ew = self.pose_error(q, b, target_pose)
+        history = [ew]  # weighted error after each accepted step
         it = 0
         while it < max_iter:
             if ep <= tol and eo <= tol_o:
@@ -509,6 +518,10 @@ class DifferentialIK:
             moved = max(float(np.max(np.abs(st.q_dot_base), initial=0.0)), float(np.max(np.abs(st.b_dot)))) * self.dt
             q, b, ep, eo, ew = st.q_base, st.b, ep_n, eo_n, ew_n
             scale = min(1.0, 2.0 * scale)
+            history.append(ew)
             if moved < STALL_STEP:
+                break
+            if len(history) > STALL_WINDOW and history[-1 - STALL_WINDOW] - ew < STALL_DECREASE_M \
+                    and not (ep <= tol and eo <= tol_o):
                 break
         return IKResult(q, b, converged, it, ep, eo, ew, steps, rejected)

@@ -23,6 +23,10 @@ CONVERGED_POSITION_M = 1e-9
 CONVERGED_ORIENTATION_RAD = 1e-9
 #: The IK's stationary point of an unreachable target may be worse than an independent optimiser's by this much (m^2).
 CLOSEST_COST_TOL = 1e-10
+#: The UR5's unreachable target ends sliding along the bending disk (linear convergence): the stall criterion
+#: (cbr.ik.STALL_DECREASE_M) stops it this close to the optimum (m^2 of weighted squared error; measured 7e-9,
+#: i.e. 5 nm of weighted error at 0.67 m).
+UR5_CLOSEST_COST_TOL = 2e-8
 #: Step of the tests' IK (s): larger than the 1 kHz default so that targets are reached in a few hundred steps.
 TEST_DT = 0.01
 
@@ -214,13 +218,19 @@ def test_unreachable_ur5_target_stays_within_limits():
     q0, b0 = np.array([0.3, -1.2, 1.4, -1.6, -1.5, 0.4]), np.array([[0.2, 0.1], [-0.1, 0.2]])
     target = robot.transform_world_from_tip(q0, b0)
     target[:3, 3] = (1.5, 0.5, 0.6)  # the UR5 reaches about 0.85 m
-    res = ik.solve(target, q0, b0, max_iter=1500)
-    assert not res.converged
+    res = ik.solve(target, q0, b0, max_iter=20000)
+    assert not res.converged and res.iterations < 20000  # it stopped (the stall criterion)
     assert_within_limits(ik, res.steps)
     ew = [s.error_weighted_m for s in res.steps] + [res.error_weighted_m]
     assert all(b < a for a, b in zip(ew, ew[1:]))  # never moves away from the target
     assert ew[-1] < ew[0] - 0.3  # it stretched toward it
     assert 0.0 < res.error_position_m < 1.2
+    # where it stopped: the closest feasible configuration, to within what sliding along the curved
+    # bending limit gains in STALL_WINDOW steps (an independent SLSQP from there finds no better one)
+    x_ik = np.concatenate([res.q_base, res.b.ravel()])
+    cost_ik = weighted_cost(ik, x_ik, target)
+    cost_ref, _ = slsqp_closest(ik, target, x_ik)
+    assert cost_ik <= cost_ref + UR5_CLOSEST_COST_TOL, (cost_ik, cost_ref)
 
 
 # ------------------------------------------------------------------ limits on a single step
