@@ -305,6 +305,18 @@ def test_cli_json_write_and_plot(recording, tmp_path):
     assert "robust huber" in r.stdout
 
 
+def test_several_recordings_are_pooled(recording, tmp_path):
+    other = _write_recording(tmp_path / "other.mcap", duration_s=6.0, seed=4)
+    one = json.loads(run(recording, "--json").stdout)
+    both = json.loads(run(recording, other, "--json").stdout)
+    assert both["samples_used"] > one["samples_used"] + 200
+    assert both["recordings"] == [str(recording), str(other)]
+    assert both["kappa"] == pytest.approx(KAPPA, rel=2e-3)
+    two = _write_recording(tmp_path / "two.mcap", duration_s=2.0, robot=TWO)
+    r = run(recording, two)  # two robots: one line, exit 2
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
 def test_cli_text_report(recording):
     r = run(recording)
     assert r.returncode == 0, r.stderr
