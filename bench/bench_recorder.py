@@ -106,6 +106,7 @@ def bench_control(seconds: float, runs: int, record_path: str) -> dict:
             rows[name].append({"p50": s["period_error_us"]["p50"], "p99": s["period_error_us"]["p99"],
                                "max": s["period_error_us"]["max"], "lat_p99": s["latency_us"]["p99"],
                                "over_2ms": s["periods_over_2ms_fraction"], "load": load,
+                               "tick_p99": ((s.get("latency_breakdown_us") or {}).get("tick") or {}).get("p99"),
                                "sched": (s["loop"].get("realtime") or {}).get("loop_scheduler")})
             if "record" in s:
                 logger.append(s["record"])
@@ -180,10 +181,12 @@ def main() -> None:
         c = bench_control(a.seconds, a.runs, rec)
         print(f"\nslave loop, {a.runs} sessions of {a.seconds:g} s each way, alternating (median over runs; "
               f"target: recording delays no tick by > 0.5 ms)")
-        print(f"  {'':<20}{'p50 us':>8}{'p99 us':>8}{'max us':>9}{'>2 ms':>9}{'lat p99':>9}{'load':>6}  scheduler")
+        print(f"  {'':<20}{'p50 us':>8}{'p99 us':>8}{'max us':>9}{'>2 ms':>9}{'lat p99':>9}{'tick p99':>9}"
+              f"{'load':>6}  scheduler")
         for name, rows in c["rows"].items():
             print(f"  {name:<20}{_med(rows, 'p50'):>8.0f}{_med(rows, 'p99'):>8.0f}{_med(rows, 'max'):>9.0f}"
-                  f"{100 * _med(rows, 'over_2ms'):>8.3f}%{_med(rows, 'lat_p99'):>9.0f}{_med(rows, 'load'):>6.2f}"
+                  f"{100 * _med(rows, 'over_2ms'):>8.3f}%{_med(rows, 'lat_p99'):>9.0f}{_med(rows, 'tick_p99'):>9.0f}"
+                  f"{_med(rows, 'load'):>6.2f}"
                   f"  {rows[0]['sched']}")
             print(f"  {'':<20}max per run: " + ", ".join(f"{r['max']:.0f}" for r in rows) + " us")
         dmax = _med(c["rows"]["with recording"], "max") - _med(c["rows"]["without recording"], "max")

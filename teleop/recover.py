@@ -318,11 +318,15 @@ def recover_recording(path: str | Path, out: str | Path | None = None) -> dict:
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
             started = False
+            n_meta = 0
             for ch, m in sc.messages():
                 if not started:
                     h = sc.header
                     w.start(profile=h.profile if h else "", library=((h.library + "; ") if h else "") + "recovered by cbr-teleop")
                     started = True
+                    for md in sc.metadata:  # those before the first message stay before it
+                        w.add_metadata(md.name, dict(md.metadata))
+                    n_meta = len(sc.metadata)
                 cid = channel_ids.get(ch.id)
                 if cid is None:
                     sid = 0
@@ -341,7 +345,7 @@ def recover_recording(path: str | Path, out: str | Path | None = None) -> dict:
                 h = sc.header
                 w.start(profile=h.profile if h else "", library="recovered by cbr-teleop")
             discarded = sc.size - sc.valid_bytes if not sc.complete else 0
-            for md in sc.metadata:
+            for md in sc.metadata[n_meta:]:
                 w.add_metadata(md.name, dict(md.metadata))
             w.add_metadata("recovery", {"source": str(src), "messages": str(n), "bytes": str(sc.size),
                                         "valid_bytes": str(sc.valid_bytes), "discarded_bytes": str(discarded),

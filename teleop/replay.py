@@ -299,7 +299,10 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
         last_draw = 0
         t_now_s = 0.0
         while not stop.is_set() and not quit_:
-            item = q.get()
+            try:
+                item = q.get(timeout=0.1)
+            except queue.Empty:  # the reader is behind (or stuck on a slow disk): check stop and wait on
+                continue
             if item is _END:
                 if read_error:
                     raise ConfigError(read_error[0])
