@@ -27,8 +27,8 @@ Rates.  The drawing loop runs at ``rate_hz`` (default 30 Hz) in its own thread
 or process and draws only the newest message of each topic (older ones are
 counted as superseded and never decoded): a slow viewer drops frames, it never
 queues them.  A frame that changed nothing is not sent, and a frame is not sent
-either while the server has not answered the previous one (it is drawn, newer,
-on the next tick): the loop never waits for the server.  ``teleop session
+either while the server has not answered the previous one (a newer one is tried
+2 ms later): the loop never waits for the server.  ``teleop session
 --viz`` runs ``teleop viz`` as one more process that only subscribes, so the
 control loop never waits for it; if it dies the session goes on.
 
@@ -95,6 +95,8 @@ __all__ = [
 
 #: Drawing rate (Hz) of the scene's loop.
 DEFAULT_RATE_HZ = 30.0
+#: A frame refused because the server had not answered the previous one is retried after this (s).
+BUSY_RETRY_S = 0.002
 #: Send and receive timeout of every ZMQ request to the meshcat server (s).
 ZMQ_TIMEOUT_S = 2.0
 #: How long the meshcat server may take to print its URLs (s).
@@ -817,6 +819,11 @@ class RobotScene:
             opaque.append(self._tracker_box.moved(Tm @ pose_matrix(*now["tracker"])))
         return Mesh.merge(opaque), Mesh.merge(glass)
 
+    @property
+    def unsent(self) -> bool:
+        """True when the scene changed since the last frame the server took."""
+        return self._dirty
+
     def set_visible(self, node: str, visible: bool) -> None:
         """Show or hide a scene node (e.g. ``NODE_CONTINUUM``, ``NODE_BASE``)."""
         self.vis[node].set_property("visible", bool(visible))
@@ -942,6 +949,9 @@ class VizNode:
                 if poll is not None:
                     poll()
                 self.draw_once()
+                if self.scene.unsent and time.monotonic() < t_next + 0.5 * period:
+                    self._stop.wait(BUSY_RETRY_S)  # the server had not answered the last frame: retry soon
+                    continue
                 t_next += period
                 delay = t_next - time.monotonic()
                 if delay < -period:  # late by more than a frame: drop the missed ticks, do not catch up
