@@ -142,6 +142,21 @@ def plan_replay(path: str | Path, o: ReplayOptions) -> ReplayPlan:
                       counts)
 
 
+def _foreground_tty() -> bool:
+    """stdin is a terminal, and not one whose background job this process is (changing the mode of the
+    controlling terminal from a background job stops it with SIGTTOU)."""
+    try:
+        if not sys.stdin.isatty():
+            return False
+        fd = sys.stdin.fileno()
+    except (OSError, ValueError):
+        return False
+    try:
+        return os.tcgetpgrp(fd) == os.getpgrp()
+    except OSError:  # not this process's controlling terminal: no job control applies
+        return True
+
+
 class _Keyboard:
     """Space toggles pause, q quits (stdin in cbreak mode, restored on close)."""
 
@@ -266,10 +281,12 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     th.start()
     show = sys.stderr.isatty() if o.progress is None else o.progress
     kb = None
-    if (sys.stdin.isatty() if o.keyboard is None else o.keyboard):
+    if (_foreground_tty() if o.keyboard is None else o.keyboard):
+        import termios
+
         try:
             kb = _Keyboard()
-        except (OSError, ValueError, ImportError):
+        except (OSError, ValueError, termios.error):
             kb = None
     rt = _replay_thread_setup(REPLAY_PRIORITY, freeze=True)
     errs: list[int] = []
