@@ -42,7 +42,7 @@ from .params import Resolution, SubsegmentGeometry, mode1
 from .subsegment import SubsegmentSolution, solve_subsegment
 
 __all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "CompensationError", "COMPENSATION_TARGETS",
-           "STRAIGHT_RAD"]
+           "STRAIGHT_RAD", "LINEAR_REL"]
 
 #: 'orientation' (Eq. 40) or 'position' (Eq. 41, both in-plane tip coordinates, loads.restore's position-exact).
 COMPENSATION_TARGETS = ("orientation", "position")
@@ -52,11 +52,11 @@ _BEND_ITER = 30
 #: A cold quasi-Newton starts at most this bent and moves at most this much per iteration (rad).
 _FIRST_GUESS_MAX_RAD = math.radians(35.0)
 _MAX_BEND_STEP_RAD = math.radians(10.0)
-#: Commands remembered by ActuationModel.command for lengths() look-ups, and the match tolerance (m).
-_RECENT = 8
-_SAME_COMMAND_M = 1e-12
+#: ActuationModel.lengths / command take the common mode from a nearby bend to second order when the
+#: bend step is below this fraction of the bend (measured: < 15 nm for a 25 um step at 26 deg).
+LINEAR_REL = 0.02
 #: The quasi-Newton's inverse Jacobian is measured again when the bend moved this far (rad).
-_JACOBIAN_REFRESH_RAD = math.radians(3.0)
+_JACOBIAN_REFRESH_RAD = math.radians(1.5)
 _SIGMA = np.asarray(STANDARD_ANGULAR_POSITIONS_RAD)
 
 
@@ -100,7 +100,6 @@ class ActuationModel:
         self.kappa = k
         self._res = mode1()
         self._warm: SubsegmentSolution | None = None
-        self._recent: list = []  # (command, lengths) of the last few command() calls
         self._cache: dict = {}  # per key: (q_own, bend, inverse Jacobian, bend where it was measured)
 
     def bend(self, q_own_m, warm: SubsegmentSolution | None = None, key: str = "") -> "Bend":
@@ -160,11 +159,15 @@ class ActuationModel:
         else:
             raise ConvergenceError("actuation model: the bend for this command did not converge",
                                    float(math.hypot(e[0], e[1])), _BEND_ITER, sol.alpha_rad if sol else None)
+        if float(np.hypot(*(b - b_jac))) > _JACOBIAN_REFRESH_RAD / 3.0:  # measured during a long walk
+            H, gc = self._inverse_jacobian(b, sol)
+            b_jac = b.copy()
         common = float(np.mean(sol.length_m[:3])) - g.length_m
         b_ref = b + step
         self._warm = sol
         self._cache[key] = (q.copy(), b_ref.copy(), H, b_jac, gc)
-        return Bend(sol, b_ref, common + float(gc @ step))
+        return Bend(sol, b_ref, common + float(gc @ step), q_own_m=q.copy(), inverse_jacobian=H.copy(),
+                    common_gradient_m=np.array(gc, float))
 
     def _inverse_jacobian(self, b, sol) -> tuple[np.ndarray, np.ndarray]:
         """-(d e / d b)^-1 (2, 2) and the gradient of the common mode d c / d b (2,) m/rad, by
@@ -191,26 +194,41 @@ class ActuationModel:
         bd = self.bend(q, warm, "unloaded")
         return bd.with_lengths(self.geometry.length_m + q + bd.common_m)
 
-    def lengths(self, q_m) -> np.ndarray:
-        """True secondary lengths (3,) m for the command ``q_m`` (3,) m.
+    def _common_near(self, q_own: np.ndarray, near: "Bend | None") -> float | None:
+        """The common mode c(b) for ``q_own`` from a nearby bend to second order (None if too far:
+        the bend step above LINEAR_REL times the bend), the curvature from c = k theta^p.
+        Measured error: below 15 nm for a 25 um differential step at 26 deg."""
+        if near is None or near.inverse_jacobian is None:
+            return None
+        db = near.inverse_jacobian @ np.array(_circ_inverse(q_own - near.q_own_m, self.geometry.pitch_radius_m))
+        if float(math.hypot(db[0], db[1])) > LINEAR_REL * near.alpha_rad:
+            return None
+        # second order from a power law c = k theta^p (mode 1: p about 4), p from the gradient
+        b, c, gc = near.bend_rad, near.common_m, near.common_gradient_m
+        th2 = float(b @ b)
+        p = float(gc @ b) / c if c != 0.0 else 2.0
+        bh = b / math.sqrt(th2)
+        Hc = (p * c / th2) * (np.eye(2) + (p - 2.0) * np.outer(bh, bh))
+        return c + float(gc @ db) + 0.5 * float(db @ Hc @ db)
 
-        A command that :meth:`command` produced recently (within 1e-12 m) is looked up, not solved.
-        """
-        q = _check3("q_m", q_m)
-        for qc, Lc in self._recent:
-            if float(np.abs(qc - q).max()) <= _SAME_COMMAND_M:
-                return Lc + (q - qc) / self.kappa
-        bd = self.bend(q / self.kappa, None, "lengths")
-        return self.geometry.length_m + q / self.kappa + bd.common_m
+    def lengths(self, q_m, near: "Bend | None" = None) -> np.ndarray:
+        """True secondary lengths (3,) m for the command ``q_m`` (3,) m (linearised from ``near``,
+        a :class:`Bend` of this model for a nearby command, when close enough)."""
+        q = _check3("q_m", q_m) / self.kappa
+        c = self._common_near(q, near)
+        if c is None:
+            c = self.bend(q, None, "lengths").common_m
+        return self.geometry.length_m + q + c
 
-    def command(self, lengths_m, warm: SubsegmentSolution | None = None) -> np.ndarray:
-        """The command q (3,) m that realises the secondary lengths ``lengths_m`` (3,) m."""
+    def command(self, lengths_m, warm: SubsegmentSolution | None = None, near: "Bend | None" = None) -> np.ndarray:
+        """The command q (3,) m that realises the secondary lengths ``lengths_m`` (3,) m
+        (linearised from ``near`` when close enough, as :meth:`lengths`)."""
         Ls = _L._check_lengths(lengths_m)
         q_own = Ls - self.geometry.length_m
-        bd = self.bend(q_own, warm, "command")
-        q = self.kappa * (q_own - bd.common_m)
-        self._recent = [(q, Ls.copy())] + self._recent[:_RECENT - 1]
-        return q
+        c = self._common_near(q_own, near)
+        if c is None:
+            c = self.bend(q_own, warm, "command").common_m
+        return self.kappa * (q_own - c)
 
 
 @dataclass(frozen=True)
@@ -227,6 +245,9 @@ class Bend:
     bend_rad: np.ndarray
     common_m: float
     lengths_m: np.ndarray | None = None
+    q_own_m: np.ndarray | None = None  #: (3,) the differential input it was solved for (q / kappa)
+    inverse_jacobian: np.ndarray | None = None  #: (2, 2) d bend / d (circular coordinates of q_own)
+    common_gradient_m: np.ndarray | None = None  #: (2,) d common / d bend, m/rad
 
     @property
     def alpha_rad(self) -> float:
@@ -243,7 +264,8 @@ class Bend:
         return np.array([L * math.sin(a) / a, -L * (1.0 - math.cos(a)) / a, 0.0])
 
     def with_lengths(self, lengths_m) -> "Bend":
-        return Bend(self.solution, self.bend_rad, self.common_m, np.asarray(lengths_m, float))
+        return Bend(self.solution, self.bend_rad, self.common_m, np.asarray(lengths_m, float), self.q_own_m,
+                    self.inverse_jacobian, self.common_gradient_m)
 
 
 def _rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarWrench:
@@ -394,12 +416,14 @@ class Compensator:
         raise ConvergenceError("restoration met a singular partial (turning point on a base)",
                                math.nan, 0, bd.alpha_rad) from err
 
-    def step(self, q_cmd_m, wrench: PlanarWrench, wrench_delta_rad: float | None = None) -> CompensationResult:
+    def step(self, q_cmd_m, wrench: PlanarWrench, wrench_delta_rad: float | None = None,
+             unloaded: "Bend | None" = None) -> CompensationResult:
         """Corrected command for ``q_cmd_m`` (3,) m under ``wrench``.
 
         ``wrench`` is in the SPS of the commanded bending plane, or, with ``wrench_delta_rad``,
         in the SPS of that plane (e.g. an estimate's): it is then carried into the commanded
         plane through BDS (the force's component normal to the commanded plane is dropped).
+        ``unloaded``: :meth:`ActuationModel.unloaded` of ``q_cmd_m`` if the caller has it already.
         Raises CompensationError (any failure; ``cause`` says which), ParameterError for bad input.
         """
         q_cmd = _check3("q_cmd_m", q_cmd_m)
@@ -407,12 +431,12 @@ class Compensator:
             raise ParameterError("wrench", wrench, "a cbr.loads.PlanarWrench")
         try:
             warm = self.prev.unloaded.solution if self.prev is not None else None
-            bd = self.actuation.unloaded(q_cmd, warm)
+            bd = unloaded if unloaded is not None else self.actuation.unloaded(q_cmd, warm)
             if wrench_delta_rad is not None:
                 wrench = _rotate_plane(wrench, float(wrench_delta_rad), bd.delta_rad)
             restored, was_warm = self._restore(bd, wrench)
             Lr = restored.length_m[:3].copy()
-            q = self.actuation.command(Lr, bd.solution)
+            q = self.actuation.command(Lr, bd.solution, near=bd)
         except ParameterError:
             raise
         except CbrError as exc:

@@ -78,6 +78,8 @@ _MAX_ITER = 30
 _WARM_LENGTH_M = 0.5e-3
 #: Converged when the scaled wrench step is below this (N) ...
 _STEP_TOL_N = 1e-7
+#: Below this scaled model residual (and decreasing fast) an iteration reuses the last Jacobian.
+_CHORD_BELOW = 1e-5
 #: ... and the scaled model rows below this.
 _MODEL_TOL = 1e-10
 _MODEL_ROWS = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,) + _L._R_LS
@@ -213,25 +215,25 @@ def _model_problem(geom: SubsegmentGeometry, turn, wrench: PlanarWrench, lengths
     return _L._Problem(geom, tuple(turn), wrench, _MODEL_ROWS, tuple(range(14)), targets)
 
 
-def _residual(prob, u):
+def _residual(prob, u, jacobian: bool = True):
     """prob.residual(u), a point where a partial is singular counted as outside the domain.
 
     (cbr.elliptic's plain-float path divides by sqrt(D(0)) = 0 when a backbone's turning point
     sits exactly on its base; the numpy path gives inf there, which the solvers reject.)
     """
     try:
-        return prob.residual(u)
+        return prob.residual(u, jacobian)
     except ZeroDivisionError:
         prob.base_curvature = None
         return None, None
 
 
-def _linearise(prob, c, Js):
-    """At the current iterate: (X = Js^-1 [c, Jw_s], tau offset, G = d tau / d w (3, 3))."""
+def _linearise(prob, c, Js, Jinv=None):
+    """At the current iterate: (X = Js^-1 [c, Jw_s], cs, G = d tau / d w (3, 3)); ``Jinv``: Js^-1 if known."""
     Jw = np.zeros((14, 3))
     Jw[0, 0] = Jw[1, 1] = Jw[2, 2] = 1.0  # rows 0, 1, 2 are f_x - sum g_x, f_y - sum g_y, m - sum m + ...
     rhs = np.column_stack([c, Jw / prob.rs[:, None]])
-    X = np.linalg.solve(Js, rhs)
+    X = Jinv @ rhs if Jinv is not None else np.linalg.solve(Js, rhs)
     cs = prob.cs[:3]
     G = -cs[:, None] * X[:3, 1:]
     return X, cs, G
@@ -333,9 +335,13 @@ class WrenchEstimator:
         if c is None:
             raise EstimationError("start outside the model's domain", math.nan, 0, prob.wrench, float(u[12]))
         resid = float(np.abs(c).max())
+        resid_prev = math.inf
+        Jinv = None
         for it in range(1, _MAX_ITER + 1):
             try:
-                X, cs, G = _linearise(prob, c, Js)
+                if Js is not None:  # a fresh Jacobian (else: a chord iteration reusing the last inverse)
+                    Jinv = np.linalg.inv(Js)
+                X, cs, G = _linearise(prob, c, None, Jinv)
             except np.linalg.LinAlgError:
                 raise EstimationError("singular model Jacobian", resid, it, prob.wrench, float(u[12])) from None
             e0 = tau_m - (u[:3] - cs * X[:3, 0])
@@ -351,6 +357,8 @@ class WrenchEstimator:
             dw = np.zeros(3)
             dw[free] = dws * scale
             du_s = -X[:, 0] - X[:, 1:] @ dw
+            chord = resid < _CHORD_BELOW and resid < 0.2 * resid_prev
+            resid_prev = resid
             t = 1.0
             for _ in range(20):
                 u_new = u.copy()
@@ -360,6 +368,11 @@ class WrenchEstimator:
                 turn_now = prob.turn_base
                 prob.turn_base = prob.predict_turn_base(u_new - u)
                 prob.wrench = PlanarWrench((float(w_new[0]), float(w_new[1])), float(w_new[2]))
+                if chord:
+                    c_new, Js_new = _residual(prob, u_new, jacobian=False)
+                    if c_new is not None and float(np.abs(c_new).max()) < 0.5 * resid:
+                        break
+                    chord = False
                 c_new, Js_new = _residual(prob, u_new)
                 if c_new is not None:
                     break
@@ -382,7 +395,7 @@ class WrenchEstimator:
         # d w / d L: lengths enter rows 11..13 (targets); dtau_model/dL at fixed w, mapped by the estimator's gain
         Jl = np.zeros((14, 3))
         Jl[11, 0] = Jl[12, 1] = Jl[13, 2] = -1.0
-        Xl = np.linalg.solve(Js, Jl / prob.rs[:, None])
+        Xl = Jinv @ (Jl / prob.rs[:, None])
         dtau_dL = -prob.cs[:3, None] * Xl[:3]
         gain = np.zeros((3, 3))
         gain[free] = (Vo.T @ np.diag(1.0 / sv[obs]) @ Uo[:, obs].T / self.sigma[None, :]) * scale[:, None]

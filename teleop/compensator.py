@@ -84,9 +84,11 @@ class OnlineCompensation:
         """Correction for the uncompensated command ``q_cmd_m`` (3,) m from the applied command
         ``q_applied_m`` (3,) m and the measured forces (3,) N.  Raises CbrError subclasses."""
         t0 = time.perf_counter()
-        lengths = self.actuation.lengths(q_applied_m)
+        prev = self.compensator.prev
+        bd = self.actuation.unloaded(q_cmd_m, prev.unloaded.solution if prev is not None else None)
+        lengths = self.actuation.lengths(q_applied_m, near=bd)
         est = self.estimator.estimate(lengths, tau_measured_n)
-        res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad)
+        res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
         return StepOutput(est, res, time.perf_counter() - t0)
 
     def reset(self) -> None:

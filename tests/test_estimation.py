@@ -78,7 +78,7 @@ def test_warm_start_follows_a_changing_load():
         e = est.estimate(L, E.tau_of(prev))
         assert np.abs(np.array(e.wrench.force_n) - w.force_n).max() < 1e-8
         if k:
-            assert e.iterations <= 8
+            assert e.iterations <= 10
 
 
 def test_three_components_the_third_direction_is_flagged(loaded):
