@@ -149,7 +149,9 @@ def main() -> None:
                      f"-> up to {1e3 / f['wall_ms']:.0f} Hz"))
 
         def rate_row(label: str, st: dict) -> tuple[str, str]:
-            return (label, f"{st['rate_hz']:.1f} Hz achieved (target 30), update {st['update_ms']['p50']:.2f} ms "
+            fi = st["frame_interval_ms"]
+            return (label, f"{st['rate_hz']:.1f} Hz (frame interval p50 / p99 {fi['p50']:.1f} / {fi['p99']:.1f} ms; "
+                           f"target 30 Hz), update {st['update_ms']['p50']:.2f} ms "
                            f"wall / {st['update_cpu_ms']['p50']:.2f} ms CPU, server answer {st['request_ms']['p50']:.2f} "
                            f"ms (p50), {st['frames']} frames, {st['superseded']} superseded, "
                            f"{st['server_busy']} ticks the server was busy")
@@ -167,8 +169,10 @@ def main() -> None:
     if a.session:
         s = bench_session(a.seconds, a.robot)
         v = s["viz"]
+        fi = v["frame_interval_ms"]
         rows.append((f"teleop session --viz ({a.seconds:g} s)",
-                     f"{v['rate_hz']:.1f} Hz, update {v['update_ms']['p50']:.2f} ms wall / "
+                     f"{v['rate_hz']:.1f} Hz (frame interval p50 / p99 {fi['p50']:.1f} / {fi['p99']:.1f} ms), "
+                     f"{v['frames']} frames, update {v['update_ms']['p50']:.2f} ms wall / "
                      f"{v['update_cpu_ms']['p50']:.2f} ms CPU (p50); slave loop {s['loop_rate_hz']:.2f} Hz, "
                      f"period error p99 {s['period_error_us']['p99']} us"))
     w = max(len(r[0]) for r in rows)

@@ -984,12 +984,18 @@ class VizNode:
         return self.stats()
 
     def stats(self) -> dict:
-        """Frames drawn, achieved rate (Hz, over the span of the drawn frames), update time per frame (ms)."""
+        """Frames drawn; ``rate_hz``: 1 / the median interval between two drawn frames (the rate while the
+        picture changes; a still robot sends no frames), ``mean_rate_hz`` over the whole span,
+        ``frame_interval_ms`` {p50, p99, max}; update time per frame (ms, wall and CPU); answer times."""
         n = len(self.draw_times)
         span = self.draw_times[-1] - self.draw_times[0] if n >= 2 else 0.0
+        gaps = np.diff(np.asarray(self.draw_times)) * 1e3 if n >= 2 else np.zeros(0)
         ms = [x * 1e3 for x in self.update_s]
         req = [x * 1e3 for x in self.scene.client.request_s]
-        return {"frames": n, "rate_hz": (n - 1) / span if span > 0 else None, "target_rate_hz": self.rate_hz,
+        p50 = _pct(gaps, 50)
+        return {"frames": n, "rate_hz": 1e3 / p50 if p50 else None, "mean_rate_hz": (n - 1) / span if span > 0 else None,
+                "frame_interval_ms": {"p50": p50, "p99": _pct(gaps, 99), "max": float(gaps.max()) if gaps.size else None},
+                "target_rate_hz": self.rate_hz,
                 "update_ms": {"p50": _pct(ms, 50), "p99": _pct(ms, 99), "max": max(ms) if ms else None},
                 "request_ms": {"p50": _pct(req, 50), "p99": _pct(req, 99)},
                 "update_cpu_ms": {"p50": _pct([x * 1e3 for x in self.update_cpu_s], 50)},
@@ -1174,6 +1180,7 @@ class VizProcess:
                 break
         err = [ln for ln in self._err if ln.strip()]
         out = {"exit_code": p.returncode, "url": self.url, "frames": res.get("frames"), "rate_hz": res.get("rate_hz"),
+               "frame_interval_ms": res.get("frame_interval_ms"),
                "update_ms": res.get("update_ms"), "request_ms": res.get("request_ms"),
                "update_cpu_ms": res.get("update_cpu_ms"), "error": None}
         if p.returncode != 0:
