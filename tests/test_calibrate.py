@@ -372,3 +372,27 @@ def test_sweep_preset_spans_the_bend_range_in_every_direction():
         assert th[sel].min() < 0.4 * CIRCLE_AMPLITUDE_RAD < 0.8 * CIRCLE_AMPLITUDE_RAD < th[sel].max()
     circle = np.array([ScriptedDevice(dev.robot, "circle").bending(t) for t in np.linspace(1.0, 13.0, 200)])
     assert np.ptp(np.hypot(circle[:, 0], circle[:, 1])) < 1e-9  # the circle holds one bend after its ramp
+
+
+def test_plant_truth_is_the_description_calibration_relative_to_the_circular_model():
+    """teleop.plant: under Eq. (36) actuation the plant's bend, averaged over delta, is theta / kappa at
+    every bend (the exact model contributes only its anisotropy, zero-mean over delta)."""
+    from teleop.plant import PlantOptions, TruePlant
+
+    desc = cbr.load_robot(ROBOT)
+    plant = TruePlant(desc, PlantOptions(), log=open(os.devnull, "w"))
+    assert plant.inverses[0] is not None  # the exact model is in use
+    xy = np.asarray(desc.build("circular").segments[0].secondary_xy_m)
+    J36 = np.stack([-xy[:, 0], xy[:, 1]], axis=1)
+    deltas = np.arange(72) * (2 * math.pi / 72)
+    spread = []
+    for deg in (5.0, 15.0, 25.0, 40.0):
+        th = math.radians(deg)
+        bends = [math.hypot(*plant.bending((J36 @ (th * np.array([math.cos(d), math.sin(d)]))).tolist()))
+                 for d in deltas]
+        assert np.mean(bends) == pytest.approx(th / KAPPA, rel=2e-4), deg
+        spread.append(np.ptp(bends) / np.mean(bends))
+    assert 0.01 < spread[2] < 0.05  # the exact model's three-fold anisotropy at 25 deg stays
+    circ = TruePlant(desc, PlantOptions(model="circular"), log=open(os.devnull, "w"))
+    q = (J36 @ np.array([0.3, 0.1])).tolist()
+    assert circ.bending(q) == pytest.approx([0.3 / KAPPA, 0.1 / KAPPA], rel=1e-12)  # Eq. (39) exactly
