@@ -10,8 +10,9 @@ Cases (medians; a real meshcat server on 127.0.0.1, a real Pinocchio base):
   at 1 kHz (like the session's topics): achieved rate, update time per frame (wall, CPU), request time;
 * ``--browser``: the same with headless Chromium showing the page (the server then forwards every
   frame over the websocket and the browser renders it, in software, on this machine);
-* ``--session``: ``teleop session --viz`` for ``--seconds``: the viz process's own figures from the
-  session's summary (it shares the CPUs with master, slave, plant and monitor).
+* ``--session``: ``teleop session`` for ``--seconds`` without, then with ``--viz``: the slave loop's figures
+  of both and the viz process's own from the session's summary (it shares a CPU with master, plant and
+  monitor).
 
 ``--screenshot PNG`` writes a picture of the two-segment robot bent, with its markers (docs/viz.png).
 """
@@ -94,14 +95,15 @@ class Browser:
         self._dir.cleanup()
 
 
-def bench_session(seconds: float, robot: str) -> dict:
+def bench_session(seconds: float, robot: str, viz: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as d:
         js = os.path.join(d, "s.json")
-        subprocess.run([sys.executable, "-m", "teleop.cli", "session", "--seconds", str(seconds), "--viz",
-                        "--robot", robot, "--summary-json", js], cwd=ROOT, check=True, capture_output=True)
+        subprocess.run([sys.executable, "-m", "teleop.cli", "session", "--seconds", str(seconds), "--robot", robot,
+                        "--summary-json", js] + (["--viz"] if viz else []), cwd=ROOT, check=True, capture_output=True)
         with open(js) as fh:
             s = json.load(fh)
-    return {"viz": s["viz"], "loop_rate_hz": s["loop_rate_hz"], "period_error_us": s["period_error_us"]}
+    return {"viz": s.get("viz"), "loop_rate_hz": s["loop_rate_hz"], "period_error_us": s["period_error_us"],
+            "latency_us": s["latency_us"]}
 
 
 def write_screenshot(png: str) -> None:
@@ -167,6 +169,10 @@ def main() -> None:
     finally:
         srv.close()
     if a.session:
+        ref = bench_session(a.seconds, a.robot, viz=False)
+        rows.append((f"teleop session, no viz ({a.seconds:g} s)",
+                     f"slave loop {ref['loop_rate_hz']:.2f} Hz, period error p99 {ref['period_error_us']['p99']} us, "
+                     f"latency p99 {ref['latency_us']['p99']:.0f} us"))
         s = bench_session(a.seconds, a.robot)
         v = s["viz"]
         fi = v["frame_interval_ms"]
@@ -174,7 +180,7 @@ def main() -> None:
                      f"{v['rate_hz']:.1f} Hz (frame interval p50 / p99 {fi['p50']:.1f} / {fi['p99']:.1f} ms), "
                      f"{v['frames']} frames, update {v['update_ms']['p50']:.2f} ms wall / "
                      f"{v['update_cpu_ms']['p50']:.2f} ms CPU (p50); slave loop {s['loop_rate_hz']:.2f} Hz, "
-                     f"period error p99 {s['period_error_us']['p99']} us"))
+                     f"period error p99 {s['period_error_us']['p99']} us, latency p99 {s['latency_us']['p99']:.0f} us"))
     w = max(len(r[0]) for r in rows)
     for r in rows:
         print(f"{r[0]:<{w}}  {r[1]}")
