@@ -331,6 +331,61 @@ class _TargetProblem(_L._Problem):
         return c, Js
 
 
+#: Warm restorations stop at this scaled residual (max norm): 3e-11 m in lengths, 6e-10 N in forces.
+RESTORE_TOL = 1e-9
+_CHORD_BELOW = 1e-4
+
+
+def _newton(prob: _TargetProblem, u0, max_iter: int = 25):
+    """Newton for a square :class:`_TargetProblem` from a valid point: chord iterations (the last
+    Jacobian's inverse) below ``_CHORD_BELOW``, step halving where a backbone is not real, the
+    turning-point flags predicted along each step.  Returns (u, iterations, residual, None)."""
+    def residual(u, jac=True):
+        try:
+            return prob.residual(u, jac)
+        except ZeroDivisionError:  # a turning point exactly on a base: see cbr.estimation._residual
+            prob.base_curvature = None
+            return None, None
+
+    u = np.array(u0, float)
+    c, Js = residual(u)
+    if c is None:
+        raise ConvergenceError("restoration start outside the domain of real backbones", math.nan, 0, float(u[12]))
+    resid, resid_prev, Jinv = float(np.abs(c).max()), math.inf, None
+    for it in range(1, max_iter + 1):
+        if resid < RESTORE_TOL:
+            return u, it, resid, None
+        if Js is not None:
+            try:
+                Jinv = np.linalg.inv(Js)
+            except np.linalg.LinAlgError:
+                raise ConvergenceError("singular restoration Jacobian", resid, it, float(u[12])) from None
+        step = -(Jinv @ c) * prob.cs
+        chord = resid < _CHORD_BELOW and resid < 0.2 * resid_prev
+        resid_prev = resid
+        t = 1.0
+        for _ in range(20):
+            u_new = u + t * step
+            bc, turn = prob.base_curvature, prob.turn_base
+            prob.turn_base = prob.predict_turn_base(u_new - u)
+            if chord:
+                c_new, Js_new = residual(u_new, False)
+                if c_new is not None and float(np.abs(c_new).max()) < 0.5 * resid:
+                    prob.base_curvature = bc
+                    break
+                chord = False
+            c_new, Js_new = residual(u_new)
+            if c_new is not None and float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8):
+                break
+            prob.base_curvature, prob.turn_base = bc, turn
+            t *= 0.5
+        else:
+            raise ConvergenceError("restoration line search failed", resid, it, float(u[12]))
+        u, c, Js = u_new, c_new, Js_new
+        resid = float(np.abs(c).max())
+    raise ConvergenceError("restoration did not converge", resid, max_iter, float(u[12]))
+
+
 @dataclass(frozen=True)
 class CompensationResult:
     """One compensation step.  SI units."""
@@ -401,7 +456,10 @@ class Compensator:
             try:
                 if warm:
                     prob = self._problem(bd, wrench, turn)
-                    u, it, resid, lam = _L._solve(prob, u0)
+                    if self.target == "position" or self.resolution is None:
+                        u, it, resid, lam = _newton(prob, u0)
+                    else:
+                        u, it, resid, lam = _L._solve(prob, u0)
                 else:
                     prob, u, it, resid, lam = _L._continuation(lambda sc: self._problem(bd, wrench.scaled(sc), turn),
                                                                u0, wrench)

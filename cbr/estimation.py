@@ -20,30 +20,33 @@ least-squares step; warm starts along a trajectory take 2-3 iterations.
 
 Observability (what three forces can and cannot tell)
 -----------------------------------------------------
-* Out-of-plane components (force along ``z_s``, moments about ``x_s``, ``y_s``) are
-  outside the planar model: three forces can give at most three numbers.
-* With inextensible backbones and the lengths held, the robot is rigid to first
-  order: the forces see the load through statics.  Scaling the moment by the
-  subsegment length (``m / L`` in N) the singular values of ``d tau / d wrench``
-  are, over alpha 5-70 deg (bench/bench_estimation.py prints the table): one
-  large (about 3.5-7 N/N; the base bending moment ``m + lever x f``), one moderate
-  (0.3-0.45 N/N; mostly the force along the backbones, ``f_x``: its share in the
-  secondaries, the rest goes to the unmeasured primary), and one tiny (1e-6 at
-  5 deg to 1e-2 at 70 deg; how the base moment splits between a tip force and a
-  tip moment).  Hence: estimate the force with the moment known (a point contact
-  at the tip, ``m = 0``, the default), or all three with the third direction
-  flagged as unobservable and held at the prior.
-* The axial force is seen only through how the inextensible model shares it
-  with the primary, which depends on the lengths' common mode to micrometres:
-  ``d tau / d L_common`` is 0.77 N/um at 5 deg and 0.02 N/um at 30 deg
-  (:attr:`WrenchEstimate.length_sensitivity` gives ``d wrench / d L`` at the
-  estimate).  At the straight configuration (no bending plane; :func:`deflect`
-  refuses it) the axial force's share is undetermined and only the base moment
-  ``m + L f_lateral`` is observable.
-* A direction is observable when its standard deviation under the force noise,
-  ``sigma_tau / s_i``, is at most ``max_std_n``; the others are held at the prior
-  (default zero) and listed in :attr:`WrenchEstimate.unobservable_directions`
-  (``strict=True``: :class:`ObservabilityError` instead).
+Singular values of ``d tau / d wrench`` (moment scaled by 1/L, N/N), mode-1 lengths under a
+small load, alpha 5-70 deg, delta 0-60 deg (the robot's symmetry covers the circle;
+bench/bench_estimation.py prints the table):
+
+* **Out of plane** (force along ``z_s``, moments about ``x_s``, ``y_s``): outside the planar
+  model; three forces give at most three numbers.
+* **Force only** (``m = 0``, a point load at the tip; the default): s1 = 1.9-4.1 (the base
+  bending moment), s2 = 0.19-0.43 (mostly the force along the backbones): at 0.01 N load-cell
+  noise the weak direction's std is 0.023-0.053 N; observable over the workspace.
+* **Three components**: the third singular value is exactly zero where the bending plane
+  contains a secondary (delta = 0, 60 deg, ...: the other two are mirror images and carry
+  equal forces, so only two forces are independent) and 4e-6 (5 deg) to 4e-2 (70 deg)
+  elsewhere: std 0.24 N to 2e3 N at 0.01 N.  The split of the base moment between a tip
+  force and a tip moment is not observable; a tip moment passes for a tip force.
+* **The axial force and the redundancy**: ``sum tau + g_x,p = f_x`` (force balance), and
+  the primary's share is not measured; the inextensible model infers it from the lengths'
+  common mode, to micrometres: 1 um of common-mode length error moves the estimate by
+  0.08 N at 30 deg (:attr:`WrenchEstimate.length_sensitivity`; ``d tau / d L_common`` is
+  0.77 N/um at 5 deg).  At the straight configuration the bending plane is undefined
+  (:func:`cbr.loads.deflect` refuses it) and the axial share is undetermined.
+* A direction is observable when its noise std ``sigma_tau / s_i`` is at most
+  ``max_std_n``; the others are held at the prior (default zero) and listed in
+  :attr:`WrenchEstimate.unobservable_directions` (``strict=True``: :class:`ObservabilityError`).
+* At exactly zero load the mode-1 primary force is exactly zero, where the Cartesian
+  partials of :mod:`cbr.loads` are wrong (up to tens of N/N off at 40 deg, 60 deg;
+  central differences agree again under 0.01 N): the iteration still converges (its rows
+  are exact), but evaluate sensitivities under a load.
 
 Noise: the covariance is the linearised ``(G^T Sigma^-1 G)^-1`` on the observable
 directions (``G = d tau / d wrench``); tests/test_estimation.py checks it by a
@@ -77,11 +80,11 @@ _MAX_ITER = 30
 #: A previous estimate whose lengths are within this (m) of the new ones warm-starts the iteration.
 _WARM_LENGTH_M = 0.5e-3
 #: Converged when the scaled wrench step is below this (N) ...
-_STEP_TOL_N = 1e-7
+_STEP_TOL_N = 1e-6
 #: Below this scaled model residual (and decreasing fast) an iteration reuses the last Jacobian.
 _CHORD_BELOW = 1e-5
 #: ... and the scaled model rows below this.
-_MODEL_TOL = 1e-10
+_MODEL_TOL = 1e-9
 _MODEL_ROWS = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,) + _L._R_LS
 
 

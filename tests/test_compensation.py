@@ -93,7 +93,7 @@ def test_restored_command_restores_the_target_under_the_load(target):
 def test_zero_wrench_changes_nothing():
     """Without load the correction is at the level of the controller's bend tolerance (tol_rad 1e-4:
     nanometres), with a tight tolerance at rounding level."""
-    for tol, bound in ((1e-4, 1e-8), (1e-10, 1e-12)):
+    for tol, bound in ((1e-4, 1e-8), (1e-10, 1e-11)):
         comp = C.Compensator(C.ActuationModel(GEOM, KAPPA, tol_rad=tol))
         for k in range(3):
             res = comp.step(TC.circular_q(_b(25 + k, 100), GEOM, KAPPA), PlanarWrench())

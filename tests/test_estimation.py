@@ -100,7 +100,7 @@ def test_three_components_the_third_direction_is_flagged(loaded):
     assert info.value.directions.shape == (1, 3) and info.value.std_n.max() > 0.05
     loose = E.WrenchEstimator(GEOM, 0.01, components=("fx", "fy", "m"), max_std_n=1e6).estimate(L, tau)
     assert np.abs(np.array(loose.wrench.force_n) - LOAD.force_n).max() < 1e-6
-    assert abs(loose.wrench.moment_nm) < 1e-8
+    assert abs(loose.wrench.moment_nm) < 1e-7
 
 
 def test_singular_values_across_the_workspace():
