@@ -104,9 +104,11 @@ MAX_JOINT_ACCEL = 2.0
 #: Cost of base motion relative to continuum motion in the IK (cbr.ik.DifferentialIK base_weight): the
 #: continuum does what it can, the base the rest (1 mm of base motion costs as much as ~0.1 rad of bend).
 BASE_WEIGHT = 1e4
-#: DLS damping (rad of bend per m ... dimensionless after weighting) and the weight of orientation rows (m/rad).
+#: DLS damping (m, cbr.ik units) and the weight of orientation rows (m/rad: a 1 deg error counts as 0.35 mm).
+#: With the base in the loop the pose is reachable; a weight of 0.002 let the orientation drift ~1 deg into
+#: the weakly damped base-roll/bend direction while the position stayed exact (tested 0.002/0.02/0.1).
 DLS_DAMPING = 1e-3
-ROTATION_WEIGHT_M_PER_RAD = 0.002
+ROTATION_WEIGHT_M_PER_RAD = 0.02
 STATUS_PERIOD_TICKS = 50  # 20 Hz
 BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
 PHASE_TARGET_NS = 80_000

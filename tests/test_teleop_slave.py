@@ -178,3 +178,21 @@ def test_typed_ik_error_holds_and_is_reported(robot):
     ctl.ik.step = type(ctl.ik).step.__get__(ctl.ik)  # the IK recovers: following goes on
     out = ctl.tick(1101 * MS, _sample(dev, 1101), 1101 * MS)
     assert out.moved and not out.flags & Flags.IK and ctl.status_body()["ik_error"] == ""
+
+
+def test_whole_robot_tracks_position_and_orientation(robot):
+    """With the base in the loop the operator's pose is reachable: both errors stay small (the orientation
+    does not drift into the weakly damped base-roll / bend direction)."""
+    from teleop.geometry import matmul3, rotation_angle, transpose3
+    ctl = SlaveController(robot, SlaveOptions())
+    dev = ScriptedDevice(robot, "circle")
+    ea, ep = [], []
+    for i in range(5000):
+        j = (i // 2) * 2  # master samples at 500 Hz, ticks at 1 kHz
+        out = ctl.tick(i * MS, _sample(dev, j), j * MS)
+        if i > 1500:
+            p, R = ctl.pose(out.base_q, out.bending_rad)
+            ea.append(rotation_angle(matmul3(ctl.target_R, transpose3(R))))
+            ep.append(math.dist(p, out.target_p))
+    assert math.sqrt(np.mean(np.square(ea))) < math.radians(0.1)
+    assert math.sqrt(np.mean(np.square(ep))) < 2e-5
