@@ -6,7 +6,7 @@ What the scene shows (world = the base URDF's root, m):
   (``pinocchio.visualize.MeshcatVisualizer``; the shipped stage is boxes and
   cylinders), at the plant's applied base joints (``base_q`` of
   ``plant/state``), else the slave's ``base_cmd`` when it carries the base's
-  ``nq`` joint values, else its neutral configuration;
+  ``nq`` joint values, else its home (mid-range, where a session starts it);
 * every backbone of the continuum robot as a tube of its outer diameter (the
   three secondaries of each segment magenta ``COLOR_SECONDARY``, the
   primaries yellow), the base, spacer and end disks (translucent), the true tip
@@ -19,7 +19,8 @@ What the scene shows (world = the base URDF's root, m):
   (cyan cube).
 
 The continuum robot is placed at ``T_world_bds`` (the base's attach frame and
-mount).  The messages' poses are in the world (docs/messages.md); a state whose
+mount).  The camera looks at the robot's midpoint, which the scene is shifted to
+put at the viewer's origin (meshcat 0.3's orbit controls orbit the origin).  The messages' poses are in the world (docs/messages.md); a state whose
 tip matches the BDS-frame tip instead (older recordings, whose poses were in
 segment 0's BDS) puts the markers in the BDS.
 
@@ -95,6 +96,8 @@ __all__ = [
 
 #: Drawing rate (Hz) of the scene's loop.
 DEFAULT_RATE_HZ = 30.0
+#: Frames the statistics keep (an hour at 30 Hz).
+STATS_FRAMES = 108_000
 #: A frame refused because the server had not answered the previous one is retried after this (s).
 BUSY_RETRY_S = 0.002
 #: Send and receive timeout of every ZMQ request to the meshcat server (s).
@@ -859,9 +862,10 @@ class VizNode:
         self.received: dict[str, int] = {t: 0 for t in self.TOPICS}
         self.superseded = 0
         self.invalid: dict[str, int] = {}
-        self.update_s: list[float] = []  # wall time per drawn frame (s)
-        self.update_cpu_s: list[float] = []  # the drawing thread's CPU time per drawn frame (s)
-        self.draw_times: list[float] = []
+        # per drawn frame, the most recent STATS_FRAMES: wall time (s), the drawing thread's CPU time (s), when
+        self.update_s: collections.deque[float] = collections.deque(maxlen=STATS_FRAMES)
+        self.update_cpu_s: collections.deque[float] = collections.deque(maxlen=STATS_FRAMES)
+        self.draw_times: collections.deque[float] = collections.deque(maxlen=STATS_FRAMES)
         self.error: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
