@@ -56,7 +56,7 @@ _MAX_BEND_STEP_RAD = math.radians(10.0)
 #: bend step is below this fraction of the bend (measured: < 15 nm for a 25 um step at 26 deg).
 LINEAR_REL = 0.02
 #: The quasi-Newton's inverse Jacobian is measured again when the bend moved this far (rad).
-_JACOBIAN_REFRESH_RAD = math.radians(1.5)
+_JACOBIAN_REFRESH_RAD = math.radians(3.0)
 _SIGMA = np.asarray(STANDARD_ANGULAR_POSITIONS_RAD)
 
 
@@ -122,11 +122,11 @@ class ActuationModel:
         warm = warm if warm is not None else self._warm
         cache = self._cache.get(key)
         if cache is not None:
-            q_prev, b_prev, H, b_jac, gc = cache
+            q_prev, b_prev, H, b_jac, gc, c_jac = cache
             b = b_prev + H @ np.array(_circ_inverse(q - q_prev, r))
         else:  # the circular inverse overestimates large bends (exact q exceeds it by mm at 50 deg)
             a0 = math.hypot(c0[0], c0[1])
-            b, H, b_jac, gc = c0 * min(1.0, _FIRST_GUESS_MAX_RAD / a0), np.eye(2), None, None
+            b, H, b_jac, gc, c_jac = c0 * min(1.0, _FIRST_GUESS_MAX_RAD / a0), np.eye(2), None, None, None
         H = H.copy()
         e_old = b_old = None
         sol = None
@@ -148,7 +148,7 @@ class ActuationModel:
                 if yy > 0.0:
                     H += np.outer(-s_ - H @ y, y) / yy
             if gc is None or b_jac is None or float(np.hypot(*(b - b_jac))) > _JACOBIAN_REFRESH_RAD:
-                H, gc = self._inverse_jacobian(b, sol)
+                H, gc, c_jac = self._inverse_jacobian(b, sol)
                 b_jac = b.copy()
             step = H @ e
             if math.hypot(step[0], step[1]) < self.tol_rad:
@@ -160,17 +160,19 @@ class ActuationModel:
             raise ConvergenceError("actuation model: the bend for this command did not converge",
                                    float(math.hypot(e[0], e[1])), _BEND_ITER, sol.alpha_rad if sol else None)
         if float(np.hypot(*(b - b_jac))) > _JACOBIAN_REFRESH_RAD / 3.0:  # measured during a long walk
-            H, gc = self._inverse_jacobian(b, sol)
+            H, gc, c_jac = self._inverse_jacobian(b, sol)
             b_jac = b.copy()
         common = float(np.mean(sol.length_m[:3])) - g.length_m
         b_ref = b + step
+        # the gradient measured at b_jac carried to b_ref with the power-law curvature
+        gc_here = gc + _power_hessian(b_jac, c_jac, gc) @ (b_ref - b_jac)
         self._warm = sol
-        self._cache[key] = (q.copy(), b_ref.copy(), H, b_jac, gc)
-        return Bend(sol, b_ref, common + float(gc @ step), q_own_m=q.copy(), inverse_jacobian=H.copy(),
-                    common_gradient_m=np.array(gc, float))
+        self._cache[key] = (q.copy(), b_ref.copy(), H, b_jac, gc, c_jac)
+        return Bend(sol, b_ref, common + float(gc_here @ step), q_own_m=q.copy(), inverse_jacobian=H.copy(),
+                    common_gradient_m=gc_here)
 
-    def _inverse_jacobian(self, b, sol) -> tuple[np.ndarray, np.ndarray]:
-        """-(d e / d b)^-1 (2, 2) and the gradient of the common mode d c / d b (2,) m/rad, by
+    def _inverse_jacobian(self, b, sol) -> tuple[np.ndarray, np.ndarray, float]:
+        """-(d e / d b)^-1 (2, 2), the gradient of the common mode d c / d b (2,) m/rad and c (m), by
         central differences (four exact solves; refreshed when the bend moved a few degrees)."""
         g = self.geometry
         J = np.zeros((2, 2))
@@ -186,7 +188,8 @@ class ActuationModel:
                 cm.append(float(np.mean(sk.length_m[:3])))
             J[:, k] = (cols[0] - cols[1]) / (2 * h)  # d c(q_exact(b)) / d b; e = c(q) - c(q_exact(b))
             gc[k] = (cm[0] - cm[1]) / (2 * h)
-        return np.linalg.inv(J), gc
+            c_mean = 0.5 * (cm[0] + cm[1])
+        return np.linalg.inv(J), gc, c_mean - g.length_m
 
     def unloaded(self, q_m, warm: SubsegmentSolution | None = None) -> "Bend":
         """The unloaded state for the command ``q_m`` (3,) m: a :class:`Bend` with its true ``lengths_m``."""
@@ -203,13 +206,8 @@ class ActuationModel:
         db = near.inverse_jacobian @ np.array(_circ_inverse(q_own - near.q_own_m, self.geometry.pitch_radius_m))
         if float(math.hypot(db[0], db[1])) > LINEAR_REL * near.alpha_rad:
             return None
-        # second order from a power law c = k theta^p (mode 1: p about 4), p from the gradient
-        b, c, gc = near.bend_rad, near.common_m, near.common_gradient_m
-        th2 = float(b @ b)
-        p = float(gc @ b) / c if c != 0.0 else 2.0
-        bh = b / math.sqrt(th2)
-        Hc = (p * c / th2) * (np.eye(2) + (p - 2.0) * np.outer(bh, bh))
-        return c + float(gc @ db) + 0.5 * float(db @ Hc @ db)
+        Hc = _power_hessian(near.bend_rad, near.common_m, near.common_gradient_m)
+        return near.common_m + float(near.common_gradient_m @ db) + 0.5 * float(db @ Hc @ db)
 
     def lengths(self, q_m, near: "Bend | None" = None) -> np.ndarray:
         """True secondary lengths (3,) m for the command ``q_m`` (3,) m (linearised from ``near``,
@@ -266,6 +264,15 @@ class Bend:
     def with_lengths(self, lengths_m) -> "Bend":
         return Bend(self.solution, self.bend_rad, self.common_m, np.asarray(lengths_m, float), self.q_own_m,
                     self.inverse_jacobian, self.common_gradient_m)
+
+
+def _power_hessian(b, c: float, gc) -> np.ndarray:
+    """(2, 2) Hessian of the common mode at bend b if c = k theta^p (mode 1: p about 4), with p from
+    the gradient gc and the value c: (p c / theta^2) (I + (p - 2) b^ b^T)."""
+    th2 = float(b @ b)
+    p = float(gc @ b) / c if c != 0.0 else 2.0
+    bh = b / math.sqrt(th2)
+    return (p * c / th2) * (np.eye(2) + (p - 2.0) * np.outer(bh, bh))
 
 
 def _rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarWrench:
