@@ -14,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -343,3 +344,48 @@ def test_session_goes_on_when_the_viz_process_is_killed(tmp_path):
     while time.monotonic() < t_end and (alive(server) or listening(web_port)):
         time.sleep(0.05)
     assert not alive(server) and not listening(web_port)
+
+
+# ---------------------------------------------------------------- the node over zenoh, end to end
+
+def test_viz_node_draws_what_zenoh_brings(tmp_path):
+    """`teleop viz` fed over zenoh by a test publisher (states bent one way at 1 kHz): the live page shows
+    the robot, and SIGINT ends the node with its figures."""
+    from teleop.transport import Node, free_port, key_prefix, loopback_endpoint, make_config, open_session
+    port, web = free_port(), free_port()
+    pub = Node(open_session(make_config([loopback_endpoint(port)], [])), key_prefix("xu-simaan-7.5mm"), "test")
+    pub.declare(TOPIC_STATE)
+    p = subprocess.Popen([sys.executable, "-m", "teleop.cli", "viz", "--robot", ROBOT, "--web-port", str(web),
+                          "--connect", loopback_endpoint(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=ROOT)
+    try:
+        assert f"viewer at http://127.0.0.1:{web}/static/" in p.stdout.readline()
+        b = (math.radians(40) * 0.87, math.radians(40) * 0.5)
+        t_end = time.monotonic() + 6.0
+        shot = None
+        i = 0
+        while time.monotonic() < t_end:
+            pub.publish(TOPIC_STATE, _state(i, b))
+            i += 1
+            if shot is None and i == 1500:  # 1.5 s of states, then the picture (Chromium runs beside)
+                shot = threading.Thread(target=chromium_screenshot,
+                                        args=(f"http://127.0.0.1:{web}/static/", str(tmp_path / "live.png")),
+                                        kwargs={"live": True, "budget_ms": 3000})
+                shot.start()
+            time.sleep(1e-3)
+        shot.join(60)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=15)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        pub.close()
+    assert p.returncode == 0, err
+    res = json.loads(out.split("TELEOP_RESULT ", 1)[1])
+    assert res["frames"] >= 1 and res["received"]["plant/state"] >= 1 and res["error"] is None
+    img = mpimg.imread(str(tmp_path / "live.png"))[:, :, :3]
+    assert magenta_pixels(img) > 1000, magenta_pixels(img)
+    r, g, bl = img[..., 0], img[..., 1], img[..., 2]
+    xs = np.nonzero((r > 0.3) & (bl > 0.3) & (g < 0.5 * np.minimum(r, bl)) & (np.abs(r - bl) < 0.3))[1]
+    # bent 40 deg across the view the secondaries span about 100 px; straight (not the states') about 45
+    assert xs.max() - xs.min() > 80, (xs.min(), xs.max())
