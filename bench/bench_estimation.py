@@ -102,7 +102,16 @@ def speed(g, steps: int) -> None:
     for name, v in T.items():
         print(f"{name:<22}{_stats(v)}")
     med = 1e3 * float(np.median(T["step (wall)"]))
-    print(f"budget {BUDGET_MS:.0f} ms: estimation + restoration median {med:.2f} ms (ratio {med / BUDGET_MS:.2f})")
+    st = online.estimator.last.state
+    u = st.as_vector()
+    c0 = time.thread_time()
+    for _ in range(200):
+        loads._evaluate(u, g, st.turn_base, st.wrench, True)
+    ev = (time.thread_time() - c0) / 200 * 1e3
+    cpu = 1e3 * float(np.median(T["step (thread CPU)"]))
+    print(f"one evaluation of the loaded rows with their Jacobian: {ev:.3f} ms CPU; the step costs {cpu / ev:.1f} of them")
+    print(f"budget {BUDGET_MS:.0f} ms: estimation + restoration median {med:.2f} ms wall, {cpu:.2f} ms CPU "
+          f"(ratio {med / BUDGET_MS:.2f} / {cpu / BUDGET_MS:.2f})")
 
 
 def acceptance(g, steps: int) -> None:

@@ -338,12 +338,13 @@ class _TargetProblem(_L._Problem):
         return c, Js
 
 
-#: Warm restorations stop at this scaled residual (max norm): 3e-11 m in lengths, 6e-10 N in forces.
-RESTORE_TOL = 1e-9
+#: Warm restorations stop at this scaled residual (max norm): 3 nm in lengths (1e-5 deg of restored
+#: alpha), 6e-8 N in forces.
+RESTORE_TOL = 1e-7
 _CHORD_BELOW = 1e-4
 
 
-def _newton(prob: _TargetProblem, u0, max_iter: int = 25):
+def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 25):
     """Newton for a square :class:`_TargetProblem` from a valid point: chord iterations (the last
     Jacobian's inverse) below ``_CHORD_BELOW``, step halving where a backbone is not real, the
     turning-point flags predicted along each step.  Returns (u, iterations, residual, None)."""
@@ -360,7 +361,7 @@ def _newton(prob: _TargetProblem, u0, max_iter: int = 25):
         raise ConvergenceError("restoration start outside the domain of real backbones", math.nan, 0, float(u[12]))
     resid, resid_prev, Jinv = float(np.abs(c).max()), math.inf, None
     for it in range(1, max_iter + 1):
-        if resid < RESTORE_TOL:
+        if resid < tol:
             return u, it, resid, None
         if Js is not None:
             try:
@@ -419,9 +420,15 @@ class Compensator:
     lengths is held at the unloaded one (a square Newton solve, 2-3 iterations warm);
     ``resolution`` instead resolves it by Eq. (23) (the paper's way; a null-space SQP,
     slower).  The position target (both in-plane tip coordinates, alpha free) has none.
+    ``tol``: the warm Newton's scaled residual tolerance (:data:`RESTORE_TOL`).
     """
 
-    def __init__(self, actuation: ActuationModel, target: str = "orientation", resolution: Resolution | None = None):
+    def __init__(self, actuation: ActuationModel, target: str = "orientation", resolution: Resolution | None = None,
+                 tol: float = RESTORE_TOL):
+        t = float(tol)
+        if not (math.isfinite(t) and 0.0 < t <= 1e-4):
+            raise ParameterError("tol", tol, "a scaled residual tolerance in (0, 1e-4]")
+        self.tol = t
         if target not in COMPENSATION_TARGETS:
             raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
         self.actuation = actuation
@@ -464,7 +471,7 @@ class Compensator:
                 if warm:
                     prob = self._problem(bd, wrench, turn)
                     if self.target == "position" or self.resolution is None:
-                        u, it, resid, lam = _newton(prob, u0)
+                        u, it, resid, lam = _newton(prob, u0, self.tol)
                     else:
                         u, it, resid, lam = _L._solve(prob, u0)
                 else:

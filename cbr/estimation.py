@@ -83,8 +83,8 @@ _WARM_LENGTH_M = 0.5e-3
 _STEP_TOL_N = 1e-6
 #: Below this scaled model residual (and decreasing fast) an iteration reuses the last Jacobian.
 _CHORD_BELOW = 1e-5
-#: ... and the scaled model rows below this.
-_MODEL_TOL = 1e-9
+#: ... and the scaled model rows below this (3 nm in lengths: 6e-5 N of tau at 30 deg).
+_MODEL_TOL = 1e-7
 _MODEL_ROWS = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,) + _L._R_LS
 
 

@@ -86,15 +86,15 @@ def test_restored_command_restores_the_target_under_the_load(target):
             assert abs(d.delta_rad - ref.solution.delta_rad) < 1e-6
         assert res.warm == (k > 0)
         # uncompensated, the load moves the tip by far more
-        d0 = loads.deflect(ref.lengths_m, LOAD, GEOM, start=ref.solution)
+        d0 = loads.deflect(ref.lengths_m, LOAD, GEOM, start=d)  # (from ref.solution: see the report on elliptic)
         assert abs(d0.alpha_rad - ref.solution.alpha_rad) > 1e-3
 
 
 def test_zero_wrench_changes_nothing():
     """Without load the correction is at the level of the controller's bend tolerance (tol_rad 1e-4:
     nanometres), with a tight tolerance at rounding level."""
-    for tol, bound in ((1e-4, 1e-8), (1e-10, 1e-11)):
-        comp = C.Compensator(C.ActuationModel(GEOM, KAPPA, tol_rad=tol))
+    for tol, rtol, bound in ((1e-4, C.RESTORE_TOL, 1e-8), (1e-10, 1e-12, 1e-11)):
+        comp = C.Compensator(C.ActuationModel(GEOM, KAPPA, tol_rad=tol), tol=rtol)
         for k in range(3):
             res = comp.step(TC.circular_q(_b(25 + k, 100), GEOM, KAPPA), PlanarWrench())
             assert np.abs(res.delta_q_m).max() < bound, (tol, res.delta_q_m)

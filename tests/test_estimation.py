@@ -61,7 +61,7 @@ def test_force_round_trip(alpha_deg, delta_deg):
     """deflect under a known tip force -> its forces -> the estimate returns that force (noise-free)."""
     st = _state(alpha_deg, delta_deg)
     est = E.WrenchEstimator(GEOM).estimate(st.length_m[:3], E.tau_of(st))
-    assert np.abs(np.array(est.wrench.force_n) - LOAD.force_n).max() < 1e-8
+    assert np.abs(np.array(est.wrench.force_n) - LOAD.force_n).max() < 1e-6
     assert est.wrench.moment_nm == 0.0
     assert est.fully_observable and est.chi2 < 1e-12
     assert abs(est.state.alpha_rad - st.alpha_rad) < 1e-10 and abs(est.state.delta_rad - st.delta_rad) < 1e-10
@@ -76,7 +76,7 @@ def test_warm_start_follows_a_changing_load():
         w = PlanarWrench((0.1 * k, -0.3 - 0.05 * k))
         prev = loads.deflect(L, w, GEOM, start=prev)
         e = est.estimate(L, E.tau_of(prev))
-        assert np.abs(np.array(e.wrench.force_n) - w.force_n).max() < 1e-8
+        assert np.abs(np.array(e.wrench.force_n) - w.force_n).max() < 1e-6
         if k:
             assert e.iterations <= 10
 
