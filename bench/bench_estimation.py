@@ -7,6 +7,7 @@ Prints, for one subsegment (Table 1 geometry, mode-1 unloaded states, the contro
   * medians (and p90) along a trajectory at 100 Hz: estimation, restoration, the whole step
     (wall time and thread CPU time: on a shared machine the CPU time is the cost, wall time what
     the thread sees), and the truth's solve;
+  * the truth thread's 1 kHz reading (interpolated between 200 Hz solves) against a solve per tick;
   * the offline acceptance (teleop.compensator.offline_trial): RMS tip errors with and without
     compensation under 0.5 N, and without load.
 Budget: estimation + restoration step median <= 5 ms.
@@ -114,6 +115,40 @@ def speed(g, steps: int) -> None:
           f"(ratio {med / BUDGET_MS:.2f} / {cpu / BUDGET_MS:.2f})")
 
 
+def interpolation(g, rate_hz: float = 200.0, ms: int = 100) -> None:
+    """The truth thread's reading at 1 kHz (linear from the previous solve to the latest over one
+    solve period, i.e. one period late) against the truth solved at every tick."""
+    t = np.arange(ms) / 1000.0
+    th = np.radians(30.0 + 5.0 * np.sin(2 * math.pi * t))
+    de = np.radians(15.0) + np.radians(45.0) * t
+    truth = TL.LoadedTruth(g, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
+    direct = [truth.solve(TC.circular_q((a * math.cos(d), a * math.sin(d)), g, KAPPA)) for a, d in zip(th, de)]
+    every = int(round(1000.0 / rate_hz))
+    ep, er, et, ef, ef_now = [], [], [], [], []
+    est = E.WrenchEstimator(g, SIGMA)
+    act = TC.OnlineCompensation(g, KAPPA).actuation
+    for k in range(2 * every, ms):
+        k1 = (k // every) * every  # the latest solve, published at tick k1
+        a = (k - k1) / every
+        s0, s1 = direct[k1 - every], direct[k1]
+        dp = (1 - a) * s0.deflection_m + a * s1.deflection_m
+        dr = (1 - a) * s0.deflection_rotvec + a * s1.deflection_rotvec
+        tau = (1 - a) * s0.tau_n + a * s1.tau_n
+        ep.append(float(np.linalg.norm(dp - direct[k].deflection_m)))
+        er.append(float(np.linalg.norm(dr - direct[k].deflection_rotvec)))
+        et.append(float(np.abs(tau - direct[k].tau_n).max()))
+        f_true = np.array(direct[k].wrench.force_n)
+        q_pair = (1 - a) * s0.q_m + a * s1.q_m  # the command these forces belong to
+        for q, out in ((q_pair, ef), (direct[k].q_m, ef_now)):
+            e = est.estimate(act.lengths(q), tau)
+            out.append(float(np.linalg.norm(np.array(e.wrench.force_n) - f_true)))
+    d_mag = float(np.mean([np.linalg.norm(s.deflection_m) for s in direct]))
+    print(f"truth thread at {rate_hz:.0f} Hz read at 1 kHz (one period late, linear), same trajectory, 0.5 N: "
+          f"deflection {1e3 * d_mag:.3f} mm; reading error max {1e6 * max(ep):.2f} um, "
+          f"{math.degrees(max(er)):.5f} deg, tau {max(et):.4f} N; force estimated from the reading's forces with "
+          f"its own q: error max {max(ef):.4f} N, with the plant's current q: {max(ef_now):.4f} N")
+
+
 def acceptance(g, steps: int) -> None:
     t = np.arange(steps) / 100.0
     th = np.radians(30.0 + 5.0 * np.sin(2 * math.pi * t))
@@ -134,13 +169,15 @@ def acceptance(g, steps: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--skip", default="", help="comma list of parts to skip: observability,noise,speed,acceptance")
+    ap.add_argument("--skip", default="", help="comma list of parts to skip: observability,noise,speed,"
+                    "interpolation,acceptance")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) if args.skip else set()
     g = cbr.SubsegmentGeometry()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for name, fun in (("observability", lambda: observability(g)), ("noise", lambda: noise(g)),
-                      ("speed", lambda: speed(g, args.steps)), ("acceptance", lambda: acceptance(g, args.steps))):
+                      ("speed", lambda: speed(g, args.steps)), ("interpolation", lambda: interpolation(g)),
+                      ("acceptance", lambda: acceptance(g, args.steps))):
         if name not in skip:
             fun()
             print()

@@ -22,9 +22,11 @@ pose, the true actuation forces (Eq. 34) and their measurement with seeded
 Gaussian noise.  One solve costs a few ms, so :class:`TruthThread` runs it at
 ``rate_hz`` (default 200 Hz, >= 100 Hz) on the latest q and a 1 kHz reader
 interpolates: the pose offset (loaded minus unloaded pose, which the plant adds to
-its own unloaded pose) and the forces go linearly from the previous solve to the
-latest over one solve period after the latest arrives: continuous, one period of
-lag (measured in tests/test_compensation.py).
+its own unloaded pose), the forces and the command they belong to go linearly from
+the previous solve to the latest over one solve period after the latest arrives:
+continuous, one period late.  Publish the forces with the reading's ``q_m``, not the
+plant's current q: the forces change by about 0.06 N within 5 ms on a moving robot
+(bench/bench_estimation.py), and an estimate from a mismatched pair is off by more.
 """
 
 from __future__ import annotations
@@ -252,7 +254,7 @@ class TruthReading:
     deflection_rotvec: tuple[float, float, float]  #: rotate the unloaded tip orientation by this (BDS, left)
     tau_n: tuple[float, float, float]  #: true actuation forces (no noise: add it per tick)
     lengths_m: tuple[float, float, float]
-    q_m: tuple[float, float, float]  #: the command the latest solve was for
+    q_m: tuple[float, float, float]  #: the command these forces belong to (interpolated like them)
     age_s: float  #: time since the latest solve was published
 
     def apply(self, position_m, rotation):
@@ -357,7 +359,7 @@ class TruthThread(PeriodicThread):
         r0, r1 = s0.deflection_rotvec, s1.deflection_rotvec
         lerp = lambda x, y: tuple(float(v) for v in (1.0 - a) * x + a * y)  # noqa: E731
         return TruthReading(lerp(d0, d1), lerp(r0, r1), lerp(s0.tau_n, s1.tau_n), lerp(s0.lengths_m, s1.lengths_m),
-                            tuple(float(v) for v in s1.q_m), t - t1)
+                            lerp(s0.q_m, s1.q_m), t - t1)
 
     def stats(self) -> dict:
         ts = np.array(self.solve_times_s) if self.solve_times_s else np.array([math.nan])
