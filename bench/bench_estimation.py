@@ -81,20 +81,24 @@ def speed(g, steps: int) -> None:
     truth = TL.LoadedTruth(g, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), SIGMA, seed=1)
     online = TC.OnlineCompensation(g, KAPPA, "orientation", SIGMA)
     dq = np.zeros(3)
-    T = {"truth solve": [], "estimate": [], "restore": [], "step (wall)": [], "step (thread CPU)": []}
+    T = {"truth solve": [], "bend + estimate": [], "restore": [], "step (wall)": [], "step (thread CPU)": []}
     for k, b in enumerate(B):
         q = TC.circular_q(b, g, KAPPA)
         s = truth.solve(q + dq)
         T["truth solve"].append(s.solve_s)
         w0, c0 = time.perf_counter(), time.thread_time()
-        L = online.actuation.lengths(q + dq)
+        # OnlineCompensation.step, timed in two parts: the unloaded bend of the command, the lengths of
+        # the applied q from it and the estimate; then the restoration and the command
+        prev = online.compensator.prev
+        bd = online.actuation.unloaded(q, prev.unloaded.solution if prev is not None else None)
+        L = online.actuation.lengths(q + dq, near=bd)
         est = online.estimator.estimate(L, s.tau_measured_n)
         w1 = time.perf_counter()
-        res = online.compensator.step(q, est.wrench, est.state.delta_rad)
+        res = online.compensator.step(q, est.wrench, est.state.delta_rad, unloaded=bd)
         w2, c2 = time.perf_counter(), time.thread_time()
         dq = res.delta_q_m
         if k >= 3:  # after the cold start
-            T["estimate"].append(w1 - w0)
+            T["bend + estimate"].append(w1 - w0)
             T["restore"].append(w2 - w1)
             T["step (wall)"].append(w2 - w0)
             T["step (thread CPU)"].append(c2 - c0)
