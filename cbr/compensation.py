@@ -42,7 +42,7 @@ from .params import Resolution, SubsegmentGeometry, mode1
 from .subsegment import SubsegmentSolution, solve_subsegment
 
 __all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "CompensationError", "COMPENSATION_TARGETS",
-           "STRAIGHT_RAD", "LINEAR_REL"]
+           "STRAIGHT_RAD", "LINEAR_REL", "rotate_plane", "RESTORE_TOL"]
 
 #: 'orientation' (Eq. 40) or 'position' (Eq. 41, both in-plane tip coordinates, loads.restore's position-exact).
 COMPENSATION_TARGETS = ("orientation", "position")
@@ -275,7 +275,7 @@ def _power_hessian(b, c: float, gc) -> np.ndarray:
     return (p * c / th2) * (np.eye(2) + (p - 2.0) * np.outer(bh, bh))
 
 
-def _rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarWrench:
+def rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarWrench:
     """An in-plane wrench in SPS(delta_from) as the in-plane part in SPS(delta_to) (through BDS)."""
     d = delta_to - delta_from
     # SPS axes: x_s = z_b for every delta; y_s = -x_1(delta), z_s = -y_1(delta): a rotation of y_s, z_s about z_b
@@ -505,7 +505,7 @@ class Compensator:
             warm = self.prev.unloaded.solution if self.prev is not None else None
             bd = unloaded if unloaded is not None else self.actuation.unloaded(q_cmd, warm)
             if wrench_delta_rad is not None:
-                wrench = _rotate_plane(wrench, float(wrench_delta_rad), bd.delta_rad)
+                wrench = rotate_plane(wrench, float(wrench_delta_rad), bd.delta_rad)
             restored, was_warm = self._restore(bd, wrench)
             Lr = restored.length_m[:3].copy()
             q = self.actuation.command(Lr, bd.solution, near=bd)

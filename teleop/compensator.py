@@ -19,6 +19,21 @@ commanded bend -> circular q (the slave's calibrated model) -> the truth under
 the load (:class:`teleop.tip_load.LoadedTruth`) -> measured forces with noise ->
 estimate -> restore -> corrected q -> truth; tip errors against the unloaded truth
 of the same command, with and without compensation.
+
+Wiring (one subsegment; the shipped 7.5 mm robot)
+-------------------------------------------------
+Plant, with a tip load: ``truth = LoadedTruth(geometry, kappa_plant, load, 0.0)`` and
+``tt = TruthThread(truth, 100-200 Hz).start()``; per 1 kHz tick after ``TruePlant.step``:
+``tt.set_q(q_applied)``, ``r = tt.read()``; if r: ``p, R = r.apply(p, R)`` (the table's
+unloaded pose plus the truth's deflection) and publish ``r.tau_n`` plus seeded noise with
+``r.q_m`` (the command these forces belong to).  Slave: ``ct = CompensatorThread(
+OnlineCompensation(geometry, kappa_ctrl, target, sigma_tau_n), 100.0).start()``; per tick
+``ct.submit(q_uncompensated, q_of_the_forces, tau_measured)`` and command
+``q_uncompensated + ct.correction()`` (then the stroke limits).  ``ct.stats.as_dict()`` for the
+status, ``ct.estimate().force_bds_n`` / ``.std`` and ``OnlineCompensation.predict_uncompensated``
+for the display.  The thread computes in Python for about 4-5 ms per step (half a core at 100 Hz)
+and holds the GIL while it does: if the 1 kHz loop's period error grows with it, run the same
+object in its own process (the submit/correction exchange does not change).
 """
 
 from __future__ import annotations
@@ -31,11 +46,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cbr.compensation import ActuationModel, CompensationResult, Compensator, COMPENSATION_TARGETS
+from cbr.compensation import rotate_plane
 from cbr.errors import CbrError, ParameterError
 from cbr.estimation import WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
 from cbr.params import SubsegmentGeometry
 
-from .tip_load import LoadedTruth, PeriodicThread, TipLoad, rotvec_of
+from .tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 
 __all__ = ["OnlineCompensation", "CompensatorThread", "offline_trial", "TrialResult", "circular_q",
            "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M"]
@@ -90,6 +106,16 @@ class OnlineCompensation:
         est = self.estimator.estimate(lengths, tau_measured_n)
         res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
         return StepOutput(est, res, time.perf_counter() - t0)
+
+    def predict_uncompensated(self, q_cmd_m, estimate: WrenchEstimate):
+        """(position (3,) m, rotation (3, 3)) in BDS the tip would have under ``estimate``'s wrench with
+        the uncompensated command (for display: the deflection the compensation removes).  One
+        deflection, a few ms: call it at display rate.  Raises CbrError subclasses."""
+        from cbr import loads as _L
+        bd = self.actuation.unloaded(q_cmd_m)
+        w = rotate_plane(estimate.wrench, estimate.state.delta_rad, bd.delta_rad)
+        st = _L.deflect(bd.lengths_m, w, self.geometry, start=estimate.state)
+        return pose_sps(st)
 
     def reset(self) -> None:
         self.estimator.reset()

@@ -203,6 +203,9 @@ def test_compensator_thread_holds_on_errors_and_never_gives_nan():
     ct.submit(q, q, s.tau_measured_n)
     assert not ct.step() and ct.stats.refused == 1 and ct.correction() == good
     assert ct.estimate() is not None and ct.estimate().force_bds_n.shape == (3,)
+    # the display's uncompensated prediction: the loaded truth of the uncompensated command
+    p, R = ct.online.predict_uncompensated(q, ct.estimate())
+    assert np.linalg.norm(p - s.position_m) < 0.02e-3 and np.linalg.norm(p - s.unloaded_position_m) > 0.2e-3
 
 
 # ---------------------------------------------------------------------------
