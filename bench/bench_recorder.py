@@ -123,10 +123,21 @@ def bench_replay(path: str, runs: int) -> list[dict]:
         if not ch.topic.startswith("/"):
             log.setdefault((ch.topic, m.data), m.log_time)
     fh.close()
+    from teleop.clock import _set_fifo, realtime_setup
+
+    realtime_setup("bench")  # the GIL switch interval and timer slack of the nodes
     out = []
     for _ in range(runs):
         port = free_port()
+        # the subscriber's zenoh threads (started by open) inherit SCHED_FIFO 20: a real-time receiver, so
+        # that its own scheduling on this shared machine stays out of the measurement (as far as it can)
+        policy = os.sched_getscheduler(0), os.sched_getparam(0)
+        _set_fifo(20)
         node = Node(open_session(make_config([loopback_endpoint(port)], [])), PREFIX, "bench")
+        try:
+            os.sched_setscheduler(0, policy[0], policy[1])
+        except OSError:
+            pass
         got = []
         lock = threading.Lock()
 
@@ -167,9 +178,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each session (s)")
     ap.add_argument("--messages", type=int, default=200_000, help="messages of the offline writer benchmark")
     ap.add_argument("--skip-session", action="store_true", help="writer only (no sessions, no replay)")
+    ap.add_argument("--replay", metavar="FILE.mcap", help="only the replay figures, of this recording")
     a = ap.parse_args()
     os.chdir(os.path.join(os.path.dirname(__file__), ".."))
     print(f"machine: {os.cpu_count()} CPUs, load average {_load():.2f}")
+    if a.replay:
+        _print_replay(bench_replay(a.replay, a.runs), a.replay, a.runs)
+        return
     w = bench_writer(a.messages, a.runs)
     print(f"\nwriter, offline ({w.pop('messages')} session-like messages, median of {a.runs}; target >= 100k/s)")
     for k, v in w.items():
@@ -193,18 +208,24 @@ def main() -> None:
         dp99 = _med(c["rows"]["with recording"], "p99") - _med(c["rows"]["without recording"], "p99")
         print(f"  with - without: p99 {dp99:+.0f} us, max {dmax:+.0f} us")
         lg = c["logger"]
+        print(f"  logger: zenoh callback (receive to enqueued) p50 / p99 / max "
+              f"{_med([x['callback_us'] for x in lg], 'p50'):.1f} / {_med([x['callback_us'] for x in lg], 'p99'):.1f}"
+              f" / {_med([x['callback_us'] for x in lg], 'max'):.0f} us")
         print(f"  logger: receive-to-written p50 / p99 {_med([x['writer_lag_us'] for x in lg], 'p50'):.0f} / "
               f"{_med([x['writer_lag_us'] for x in lg], 'p99'):.0f} us, per message "
               f"{_med([x['write_us'] for x in lg], 'p50'):.1f} us, queue max {_med(lg, 'max_queue'):.0f}, "
               f"CPU {_med(lg, 'cpu_s') / a.seconds * 100:.0f} % of one core (incl. start-up)")
-        rp = bench_replay(rec, a.runs)
-        print(f"\nreplay at rate 1 of a {a.seconds:g} s session recording (median of {a.runs}; target p99 <= 1 ms)")
-        print(f"  scheduling (publish - deadline) p50 / p99 / max  {_med([r['sched'] for r in rp], 'p50'):.0f} / "
-              f"{_med([r['sched'] for r in rp], 'p99'):.0f} / {_med([r['sched'] for r in rp], 'max'):.0f} us, "
-              f"over 1 ms {_med(rp, 'late_over_1ms'):.0f} of {_med(rp, 'messages'):.0f}")
-        print(f"  at the subscriber (vs recorded times)            {_med(rp, 'rx_p50'):.0f} / {_med(rp, 'rx_p99'):.0f}"
-              f" / {_med(rp, 'rx_max'):.0f} us, received {_med(rp, 'received'):.0f}; load {_med(rp, 'load'):.2f}; "
-              f"replay thread {rp[0]['realtime'].get('loop_scheduler')} on CPU {rp[0]['realtime'].get('loop_cpu')}")
+        _print_replay(bench_replay(rec, a.runs), f"a {a.seconds:g} s session recording", a.runs)
+
+
+def _print_replay(rp: list[dict], what: str, runs: int) -> None:
+    print(f"\nreplay at rate 1 of {what} (median of {runs}; target p99 <= 1 ms)")
+    print(f"  scheduling (publish - deadline) p50 / p99 / max  {_med([r['sched'] for r in rp], 'p50'):.0f} / "
+          f"{_med([r['sched'] for r in rp], 'p99'):.0f} / {_med([r['sched'] for r in rp], 'max'):.0f} us, "
+          f"over 1 ms {_med(rp, 'late_over_1ms'):.0f} of {_med(rp, 'messages'):.0f}")
+    print(f"  at the subscriber (vs recorded times)            {_med(rp, 'rx_p50'):.0f} / {_med(rp, 'rx_p99'):.0f}"
+          f" / {_med(rp, 'rx_max'):.0f} us, received {_med(rp, 'received'):.0f}; load {_med(rp, 'load'):.2f}; "
+          f"replay thread {rp[0]['realtime'].get('loop_scheduler')} on CPU {rp[0]['realtime'].get('loop_cpu')}")
 
 
 if __name__ == "__main__":

@@ -660,9 +660,10 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
 
     ``on_ready()`` is called once the subscription is declared (``teleop record`` prints :data:`READY_LINE`).
 
-    Returns ``{path, messages (per topic), derived, undecodable, flushes, writer_lag_us, write_us,
-    max_queue, cpu_s}``: ``writer_lag_us`` is receive-to-written (p50, p99, max), ``write_us`` the
-    writer's time per message (p50, p99, max), both in microseconds.
+    Returns ``{path, messages (per topic), derived, undecodable, flushes, callback_us, writer_lag_us,
+    write_us, max_queue, cpu_s}``: ``callback_us`` is the time zenoh's thread spends in the logger's
+    callback (receive stamp to enqueued), ``writer_lag_us`` receive-to-written, ``write_us`` the
+    writer's time per message, each {p50, p99, max} in microseconds.
     """
     desc = cbr.load_robot(robot_file)
     prefix = prefix or key_prefix(desc.name)
@@ -675,10 +676,14 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
     q: queue.SimpleQueue = queue.SimpleQueue()
     rec = RecordingWriter(fh, prefix, recording_metadata(desc, robot_file, session_params), derived_max_hz)
     last_rx = [time.monotonic_ns()]
+    cb_ns: list[int] = []
+    mono = time.monotonic_ns
 
     def on_sample(key: str, payload: bytes, t_rx: int) -> None:
         q.put((key, payload, t_rx))
         last_rx[0] = t_rx
+        if len(cb_ns) < 2_000_000:
+            cb_ns.append(mono() - t_rx)  # zenoh's thread in this callback: receive stamp to enqueued
 
     node = Node(open_session(config), prefix, "logger")
     node.subscribe_keys("**", on_sample)
@@ -738,6 +743,8 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
         raise ConfigError(f"recording {str(path)!r} stopped: {errors[0]}")
     return {"path": str(path), "messages": dict(rec.counts), "derived": dict(rec.derived_counts),
             "undecodable": dict(rec.undecodable), "flushes": rec.flushes, "max_queue": max_q[0],
+            "callback_us": {"p50": _pct([x * 1e-3 for x in cb_ns], 50), "p99": _pct([x * 1e-3 for x in cb_ns], 99),
+                            "max": _pct([x * 1e-3 for x in cb_ns], 100)},
             "writer_lag_us": {"p50": _pct(lag_us, 50), "p99": _pct(lag_us, 99), "max": _pct(lag_us, 100)},
             "write_us": {"p50": _pct(write_us, 50), "p99": _pct(write_us, 99), "max": _pct(write_us, 100)},
             "cpu_s": time.process_time(), "published": {}}
