@@ -99,6 +99,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _emit(text: str) -> None:
+    """Print to stdout; a reader that stops early (``teleop inspect FILE | head``) is not an error."""
+    import os
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+
+
 def _replay(a: argparse.Namespace, stop) -> None:
     """``teleop replay``: republish (``run_replay``) or ``--resimulate``; errors raise (``main`` prints one line)."""
     from .errors import ConfigError
@@ -149,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         except CbrError as exc:
             print(f"teleop inspect: error: {exc}", file=sys.stderr)
             return 2
-        print(json.dumps(info) if a.json else format_inspection(info))
+        _emit(json.dumps(info) if a.json else format_inspection(info))
         return 0
     if a.command == "recover":
         from .recover import format_recovery, recover_recording
@@ -158,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         except CbrError as exc:
             print(f"teleop recover: error: {exc}", file=sys.stderr)
             return 2
-        print(json.dumps(r) if a.json else format_recovery(r))
+        _emit(json.dumps(r) if a.json else format_recovery(r))
         return 0
     realtime_setup({"record": "logger"}.get(a.command, a.command))
     try:

@@ -367,10 +367,13 @@ def format_recovery(r: dict) -> str:
     """One paragraph: what was recovered and what was lost."""
     if r["complete_input"]:
         head = f"{r['path']}: complete file (nothing lost); rewritten to {r['out']}"
-    else:
+    elif r["discarded_bytes"]:
         head = (f"{r['path']}: {r['stop_reason']}; recovered into {r['out']}; lost: the {r['discarded_bytes']} "
-                f"bytes after byte {r['valid_bytes']} of {r['bytes']} (the unfinished chunk)")
+                f"bytes after byte {r['valid_bytes']} of {r['bytes']} (an unfinished record)")
+    else:
+        head = (f"{r['path']}: {r['stop_reason']}; recovered into {r['out']}; lost: no bytes (the file ends "
+                f"with a whole record; what the writer had not flushed yet was never written)")
     lines = [head, f"recovered {r['messages']} messages in {r['chunks']} chunks, spanning {r['span_s']:.3f} s"]
-    for t, c in r["by_topic"].items():
+    for t, c in sorted(r["by_topic"].items(), key=lambda kv: (kv[0].startswith("/"), kv[0])):  # raw, then derived
         lines.append(f"  {t:<40}{c:>10}")
     return "\n".join(lines)
