@@ -8,6 +8,7 @@ Prints, for one subsegment (Table 1 geometry, mode-1 unloaded states, the contro
     (wall time and thread CPU time: on a shared machine the CPU time is the cost, wall time what
     the thread sees), and the truth's solve;
   * the truth thread's 1 kHz reading (interpolated between 200 Hz solves) against a solve per tick;
+  * a 1 kHz loop's period error alone, with the compensation in a thread, in its own process;
   * the offline acceptance (teleop.compensator.offline_trial): RMS tip errors with and without
     compensation under 0.5 N, and without load.
 Budget: estimation + restoration step median <= 5 ms.
@@ -153,6 +154,49 @@ def interpolation(g, rate_hz: float = 200.0, ms: int = 100) -> None:
           f"its own q: error max {max(ef):.4f} N, with the plant's current q: {max(ef_now):.4f} N")
 
 
+def jitter(g, seconds: float = 3.0) -> None:
+    """A 1 kHz loop (sleep to 60 us before the deadline, then spin, as teleop.clock.RateLoop) that
+    submits inputs every tick: alone, with the compensation in a thread of the same process, and
+    with it in its own process.  Period error |actual - deadline|."""
+    import sys
+    sys.setswitchinterval(1e-4)
+    truth = TL.LoadedTruth(g, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), SIGMA, seed=3)
+    samples = []
+    for k in range(50):  # consistent (q, tau) pairs along the trajectory, replayed in the loop
+        a, d = math.radians(30 + 5 * math.sin(0.2 * k)), math.radians(15 + 0.9 * k)
+        q = TC.circular_q((a * math.cos(d), a * math.sin(d)), g, KAPPA)
+        samples.append((q, truth.solve(q).tau_measured_n))
+
+    def loop(worker):
+        period, t0 = 1e-3, time.perf_counter()
+        nxt, errs, k = t0 + period, [], 0
+        while time.perf_counter() - t0 < seconds:
+            dl = nxt - time.perf_counter() - 60e-6
+            if dl > 0:
+                time.sleep(dl)
+            while time.perf_counter() < nxt:
+                pass
+            errs.append(time.perf_counter() - nxt)
+            nxt += period
+            k += 1
+            if worker is not None:
+                q, tau = samples[(k // 20) % len(samples)]
+                worker.submit(q, q, tau)
+                worker.correction()
+        e = np.abs(np.array(errs)) * 1e6
+        return f"p50 {np.percentile(e, 50):6.0f} us  p99 {np.percentile(e, 99):6.0f} us  max {e.max():6.0f} us"
+
+    print("1 kHz loop period error (no real-time priority):")
+    print(f"  alone                          {loop(None)}")
+    ct = TC.CompensatorThread(TC.OnlineCompensation(g, KAPPA), 100.0).start()
+    print(f"  compensation thread, same GIL  {loop(ct)}   ({ct.stats.steps} steps)")
+    ct.stop()
+    cp = TC.CompensatorProcess(g, KAPPA).start()
+    time.sleep(2.0)  # the spawned interpreter's imports
+    print(f"  compensation process           {loop(cp)}   ({cp.counts()[0]} steps)")
+    cp.stop()
+
+
 def acceptance(g, steps: int) -> None:
     t = np.arange(steps) / 100.0
     th = np.radians(30.0 + 5.0 * np.sin(2 * math.pi * t))
@@ -174,13 +218,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--skip", default="", help="comma list of parts to skip: observability,noise,speed,"
-                    "interpolation,acceptance")
+                    "interpolation,jitter,acceptance")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) if args.skip else set()
     g = cbr.SubsegmentGeometry()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for name, fun in (("observability", lambda: observability(g)), ("noise", lambda: noise(g)),
                       ("speed", lambda: speed(g, args.steps)), ("interpolation", lambda: interpolation(g)),
+                      ("jitter", lambda: jitter(g)),
                       ("acceptance", lambda: acceptance(g, args.steps))):
         if name not in skip:
             fun()

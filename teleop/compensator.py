@@ -26,14 +26,15 @@ Plant, with a tip load: ``truth = LoadedTruth(geometry, kappa_plant, load, 0.0)`
 ``tt = TruthThread(truth, 100-200 Hz).start()``; per 1 kHz tick after ``TruePlant.step``:
 ``tt.set_q(q_applied)``, ``r = tt.read()``; if r: ``p, R = r.apply(p, R)`` (the table's
 unloaded pose plus the truth's deflection) and publish ``r.tau_n`` plus seeded noise with
-``r.q_m`` (the command these forces belong to).  Slave: ``ct = CompensatorThread(
-OnlineCompensation(geometry, kappa_ctrl, target, sigma_tau_n), 100.0).start()``; per tick
+``r.q_m`` (the command these forces belong to).  Slave: ``ct = CompensatorProcess(geometry,
+kappa_ctrl, target, sigma_tau_n).start()`` (or :class:`CompensatorThread`); per tick
 ``ct.submit(q_uncompensated, q_of_the_forces, tau_measured)`` and command
-``q_uncompensated + ct.correction()`` (then the stroke limits).  ``ct.stats.as_dict()`` for the
-status, ``ct.estimate().force_bds_n`` / ``.std`` and ``OnlineCompensation.predict_uncompensated``
-for the display.  The thread computes in Python for about 4-5 ms per step (half a core at 100 Hz)
-and holds the GIL while it does: if the 1 kHz loop's period error grows with it, run the same
-object in its own process (the submit/correction exchange does not change).
+``q_uncompensated + ct.correction()`` (then the stroke limits).  ``ct.counts()`` for the
+status, ``ct.estimate_force()`` and ``OnlineCompensation.predict_uncompensated``
+for the display.  The step computes in Python for about 4-5 ms (half a core at 100 Hz) and a
+thread holds the GIL meanwhile: measured (bench/bench_estimation.py), a 1 kHz loop's median
+period error goes from about 30 us to 80-160 us with the thread in its process, and stays at
+30 us with :class:`CompensatorProcess` (the same submit / correction calls, shared memory).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ from cbr.params import SubsegmentGeometry
 
 from .tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 
-__all__ = ["OnlineCompensation", "CompensatorThread", "offline_trial", "TrialResult", "circular_q",
+__all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "offline_trial", "TrialResult", "circular_q",
            "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M"]
 
 COMPENSATOR_RATE_HZ = 100.0
@@ -200,6 +201,122 @@ class CompensatorThread(PeriodicThread):
         self._estimate = out.estimate
         self._correction = (float(dq[0]), float(dq[1]), float(dq[2]))  # one reference assignment: atomic
         return True
+
+
+class _SeqBlock:
+    """A seqlock over a shared array of doubles: one writer, any readers, no lock for the reader.
+
+    Layout: [sequence, values...]; the writer makes the sequence odd, writes, makes it even; a reader
+    retries while it is odd or changed under it.
+    """
+
+    def __init__(self, arr):
+        self.a = arr
+
+    def write(self, values) -> None:
+        a = self.a
+        s = a[0]
+        a[0] = s + 1.0
+        for i, v in enumerate(values, start=1):
+            a[i] = v
+        a[0] = s + 2.0
+
+    def read(self) -> tuple[float, list[float]]:
+        a = self.a
+        n = len(a)
+        while True:
+            s = a[0]
+            if int(s) % 2 == 0:
+                vals = a[1:n]
+                if a[0] == s:
+                    return s, vals
+
+
+_IN, _OUT = 9, 12  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, (spare), steps, errors, refused
+
+
+def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
+    online = OnlineCompensation(geometry, kappa, target, sigma, components)
+    ct = CompensatorThread(online, rate_hz, max_corr)
+    sin, sout = _SeqBlock(inputs), _SeqBlock(outputs)
+    last = 0.0
+    nxt = time.monotonic()
+    while not stop.value:
+        seq, vals = sin.read()
+        if seq != last and seq > 0:
+            last = seq
+            ct.submit(vals[0:3], vals[3:6], vals[6:9])
+            if ct.step():
+                e = ct.estimate()
+                std = e.std[:2]
+                f = e.force_bds_n
+                sout.write([*ct.correction(), *f, float(std[0]), float(std[1]), 0.0, float(ct.stats.steps),
+                            float(sum(ct.stats.errors.values())), float(ct.stats.refused)])
+            else:
+                _, o = sout.read()
+                o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
+                sout.write(o)
+        nxt += 1.0 / rate_hz
+        d = nxt - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        else:
+            nxt = time.monotonic()
+
+
+class CompensatorProcess:
+    """:class:`CompensatorThread`'s work in its own process (no GIL shared with the 1 kHz loop).
+
+    Same exchange: ``submit(q_cmd, q_applied, tau)`` and ``correction()`` (finite, held on errors),
+    through shared memory with a seqlock (no lock on the loop's side); ``estimate_force()`` gives
+    the latest (force in BDS (3,) N, std of f_x, f_y (2,) N) and ``counts()`` (steps, errors,
+    refused).  The process is spawned (a fresh interpreter: about a second to start).
+    """
+
+    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
+                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), rate_hz: float = COMPENSATOR_RATE_HZ,
+                 max_correction_m: float = MAX_CORRECTION_M):
+        import multiprocessing as mp
+        if target not in COMPENSATION_TARGETS:
+            raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
+        self._ctx = mp.get_context("spawn")
+        self._in = self._ctx.RawArray("d", 1 + _IN)
+        self._out = self._ctx.RawArray("d", 1 + _OUT)
+        self._stop = self._ctx.RawValue("b", 0)
+        self._args = (geometry or SubsegmentGeometry(), float(kappa), target, float(sigma_tau_n), tuple(components),
+                      float(rate_hz), float(max_correction_m))
+        self._proc = None
+
+    def start(self) -> "CompensatorProcess":
+        self._proc = self._ctx.Process(target=_worker, args=(self._in, self._out, self._stop) + self._args,
+                                       name="compensator", daemon=True)
+        self._proc.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.value = 1
+        if self._proc is not None:
+            self._proc.join(timeout_s)
+            if self._proc.is_alive():
+                self._proc.terminate()
+
+    def submit(self, q_cmd_m, q_applied_m, tau_measured_n) -> None:
+        vals = [float(v) for v in (*q_cmd_m, *q_applied_m, *tau_measured_n)]
+        if len(vals) != _IN:
+            raise ParameterError("inputs", len(vals), "3 + 3 + 3 values (m, m, N)")
+        _SeqBlock(self._in).write(vals)
+
+    def correction(self) -> tuple[float, float, float]:
+        _, o = _SeqBlock(self._out).read()
+        return (o[0], o[1], o[2])
+
+    def estimate_force(self) -> tuple[tuple[float, float, float], tuple[float, float]]:
+        _, o = _SeqBlock(self._out).read()
+        return (o[3], o[4], o[5]), (o[6], o[7])
+
+    def counts(self) -> tuple[int, int, int]:
+        _, o = _SeqBlock(self._out).read()
+        return int(o[9]), int(o[10]), int(o[11])
 
 
 @dataclass(frozen=True)

@@ -242,3 +242,28 @@ def test_offline_loop_without_load_changes_nothing_measurable():
     assert res.rms_orientation_rad < math.radians(0.02) and res.rms_position_m < 0.01e-3
     quiet = TC.offline_trial(_trajectory(10), TL.NoLoad(), "orientation", GEOM, KAPPA, 0.0, seed=6)
     assert quiet.rms_orientation_rad < 1e-5 and quiet.rms_position_m < 1e-7
+
+
+def test_compensator_process_gives_the_threads_correction():
+    """The same step in a spawned process, through shared memory: the first correction equals the
+    in-thread one for the same inputs; stop() ends the process."""
+    truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=7)
+    q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    s = truth.solve(q)
+    ct = TC.CompensatorThread(TC.OnlineCompensation(GEOM, KAPPA, "orientation"))
+    ct.submit(q, q, s.tau_measured_n)
+    assert ct.step()
+    cp = TC.CompensatorProcess(GEOM, KAPPA, "orientation").start()
+    try:
+        assert cp.correction() == (0.0, 0.0, 0.0)
+        cp.submit(q, q, s.tau_measured_n)
+        t_end = time.monotonic() + 20.0
+        while cp.counts()[0] < 1 and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert cp.counts() == (1, 0, 0)
+        assert np.abs(np.array(cp.correction()) - ct.correction()).max() < 1e-12
+        f, std = cp.estimate_force()
+        assert np.abs(np.array(f) - ct.estimate().force_bds_n).max() < 1e-12 and min(std) > 0
+    finally:
+        cp.stop()
+    assert not cp._proc.is_alive()
