@@ -212,6 +212,7 @@ class _SeqBlock:
 
     def __init__(self, arr):
         self.a = arr
+        self.last = (0.0, [0.0] * (len(arr) - 1))  # the last consistent read
 
     def write(self, values) -> None:
         a = self.a
@@ -222,14 +223,18 @@ class _SeqBlock:
         a[0] = s + 2.0
 
     def read(self) -> tuple[float, list[float]]:
+        """(sequence, values); after 1000 torn attempts (a writer stopped mid-write) the last
+        consistent read, so that a reader never spins for long."""
         a = self.a
         n = len(a)
-        while True:
+        for _ in range(1000):
             s = a[0]
             if int(s) % 2 == 0:
                 vals = a[1:n]
                 if a[0] == s:
+                    self.last = (s, vals)
                     return s, vals
+        return self.last
 
 
 _IN, _OUT = 9, 12  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, (spare), steps, errors, refused
@@ -286,6 +291,7 @@ class CompensatorProcess:
         self._args = (geometry or SubsegmentGeometry(), float(kappa), target, float(sigma_tau_n), tuple(components),
                       float(rate_hz), float(max_correction_m))
         self._proc = None
+        self._sin, self._sout = _SeqBlock(self._in), _SeqBlock(self._out)
 
     def start(self) -> "CompensatorProcess":
         self._proc = self._ctx.Process(target=_worker, args=(self._in, self._out, self._stop) + self._args,
@@ -304,18 +310,18 @@ class CompensatorProcess:
         vals = [float(v) for v in (*q_cmd_m, *q_applied_m, *tau_measured_n)]
         if len(vals) != _IN:
             raise ParameterError("inputs", len(vals), "3 + 3 + 3 values (m, m, N)")
-        _SeqBlock(self._in).write(vals)
+        self._sin.write(vals)
 
     def correction(self) -> tuple[float, float, float]:
-        _, o = _SeqBlock(self._out).read()
+        _, o = self._sout.read()
         return (o[0], o[1], o[2])
 
     def estimate_force(self) -> tuple[tuple[float, float, float], tuple[float, float]]:
-        _, o = _SeqBlock(self._out).read()
+        _, o = self._sout.read()
         return (o[3], o[4], o[5]), (o[6], o[7])
 
     def counts(self) -> tuple[int, int, int]:
-        _, o = _SeqBlock(self._out).read()
+        _, o = self._sout.read()
         return int(o[9]), int(o[10]), int(o[11])
 
 
