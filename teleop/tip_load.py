@@ -19,9 +19,8 @@ lengths (:class:`cbr.compensation.ActuationModel` with the plant's calibration),
 the equilibrium under the load with those lengths held (:func:`cbr.loads.deflect`;
 a pose-dependent load by fixed-point iteration between pose and load), the tip
 pose, the true actuation forces (Eq. 34) and their measurement with seeded
-Gaussian noise.  One solve costs a few ms, so :class:`TruthThread` runs it at
-``rate_hz`` (default 200 Hz, >= 100 Hz) on the latest q and a 1 kHz reader
-interpolates: the pose offset (loaded minus unloaded pose, which the plant adds to
+Gaussian noise.  A solve takes 7-10 ms on this machine, so :class:`TruthThread` runs
+it at ``rate_hz`` (default 100 Hz) on the latest q and a 1 kHz reader interpolates: the pose offset (loaded minus unloaded pose, which the plant adds to
 its own unloaded pose), the forces and the command they belong to go linearly from
 the previous solve to the latest over one solve period after the latest arrives:
 continuous, one period late.  Publish the forces with the reading's ``q_m``, not the
@@ -50,7 +49,7 @@ from cbr.subsegment import SubsegmentSolution
 __all__ = ["TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
            "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of", "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
 
-TRUTH_RATE_HZ = 200.0
+TRUTH_RATE_HZ = 100.0
 DEFAULT_TAU_SIGMA_N = 0.01
 _FIXED_POINT_TOL_N = 1e-7
 _FIXED_POINT_ITER = 50
