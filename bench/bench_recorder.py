@@ -107,10 +107,45 @@ def bench_control(seconds: float, runs: int, record_path: str) -> dict:
                                "max": s["period_error_us"]["max"], "lat_p99": s["latency_us"]["p99"],
                                "over_2ms": s["periods_over_2ms_fraction"], "load": load,
                                "tick_p99": ((s.get("latency_breakdown_us") or {}).get("tick") or {}).get("p99"),
+                               "compute_p99": (s.get("compute_us") or {}).get("p99"),
+                               "compute_max": (s.get("compute_us") or {}).get("max"),
                                "sched": (s["loop"].get("realtime") or {}).get("loop_scheduler")})
             if "record" in s:
                 logger.append(s["record"])
     return {"rows": rows, "logger": logger}
+
+
+_BARE = """
+import sys, time
+from teleop.replay import _replay_thread_setup, SPIN_NS
+from teleop.clock import realtime_setup
+realtime_setup("replay")
+_replay_thread_setup()
+mono = time.monotonic_ns
+errs = []
+t0 = mono() + 1_000_000
+for i in range(int(sys.argv[1])):
+    dl = t0 + i * 370_000
+    while True:
+        rem = dl - mono()
+        if rem > SPIN_NS:
+            time.sleep((rem - SPIN_NS) * 1e-9)
+            continue
+        while mono() < dl:
+            pass
+        break
+    errs.append(mono() - dl)
+errs.sort()
+print(errs[len(errs) // 2] / 1e3, errs[int(len(errs) * 0.99)] / 1e3, errs[-1] / 1e3)
+"""
+
+
+def bench_bare(n: int) -> dict:
+    """The machine's floor: the replay thread's placement and sleep-then-spin to a deadline every 0.37 ms
+    (a session's mean message interval), nothing else; error (us)."""
+    r = subprocess.run([sys.executable, "-c", _BARE, str(n)], capture_output=True, text=True)
+    p50, p99, mx = map(float, r.stdout.split())
+    return {"p50": p50, "p99": p99, "max": mx}
 
 
 def bench_replay(path: str, runs: int) -> list[dict]:
@@ -149,6 +184,7 @@ def bench_replay(path: str, runs: int) -> list[dict]:
         with tempfile.TemporaryDirectory() as d:
             res = os.path.join(d, "r.json")
             load = _load()
+            bare = bench_bare(10_000)
             r = subprocess.run([sys.executable, "-m", "teleop.cli", "replay", path, "--listen",
                                 loopback_endpoint(free_port()), "--connect", loopback_endpoint(port), "--no-progress",
                                 "--json", res], capture_output=True, text=True)
@@ -162,7 +198,7 @@ def bench_replay(path: str, runs: int) -> list[dict]:
         err = np.abs(rel - np.median(rel)) / 1e3
         out.append({"sched": rr["timing_error_us"], "late_over_1ms": rr["late_over_1ms"], "received": len(got),
                     "messages": rr["messages"], "rx_p50": float(np.percentile(err, 50)),
-                    "rx_p99": float(np.percentile(err, 99)), "rx_max": float(err.max()), "load": load,
+                    "rx_p99": float(np.percentile(err, 99)), "rx_max": float(err.max()), "load": load, "bare": bare,
                     "realtime": rr.get("realtime")})
     return out
 
@@ -196,17 +232,20 @@ def main() -> None:
         c = bench_control(a.seconds, a.runs, rec)
         print(f"\nslave loop, {a.runs} sessions of {a.seconds:g} s each way, alternating (median over runs; "
               f"target: recording delays no tick by > 0.5 ms)")
-        print(f"  {'':<20}{'p50 us':>8}{'p99 us':>8}{'max us':>9}{'>2 ms':>9}{'lat p99':>9}{'tick p99':>9}"
+        print("  period error (us), share of periods over 2 ms, master-to-command latency p99 (us), slave tick")
+        print("  compute incl. publishing the command (us), load average")
+        print(f"  {'':<20}{'p50':>6}{'p99':>6}{'max':>7}{'>2 ms':>9}{'lat p99':>9}{'tick p99':>9}{'tick max':>9}"
               f"{'load':>6}  scheduler")
         for name, rows in c["rows"].items():
-            print(f"  {name:<20}{_med(rows, 'p50'):>8.0f}{_med(rows, 'p99'):>8.0f}{_med(rows, 'max'):>9.0f}"
-                  f"{100 * _med(rows, 'over_2ms'):>8.3f}%{_med(rows, 'lat_p99'):>9.0f}{_med(rows, 'tick_p99'):>9.0f}"
-                  f"{_med(rows, 'load'):>6.2f}"
+            print(f"  {name:<20}{_med(rows, 'p50'):>6.0f}{_med(rows, 'p99'):>6.0f}{_med(rows, 'max'):>7.0f}"
+                  f"{100 * _med(rows, 'over_2ms'):>8.3f}%{_med(rows, 'lat_p99'):>9.0f}{_med(rows, 'compute_p99'):>9.0f}"
+                  f"{_med(rows, 'compute_max'):>9.0f}{_med(rows, 'load'):>6.2f}"
                   f"  {rows[0]['sched']}")
             print(f"  {'':<20}max per run: " + ", ".join(f"{r['max']:.0f}" for r in rows) + " us")
         dmax = _med(c["rows"]["with recording"], "max") - _med(c["rows"]["without recording"], "max")
         dp99 = _med(c["rows"]["with recording"], "p99") - _med(c["rows"]["without recording"], "p99")
-        print(f"  with - without: p99 {dp99:+.0f} us, max {dmax:+.0f} us")
+        dtk = _med(c["rows"]["with recording"], "compute_p99") - _med(c["rows"]["without recording"], "compute_p99")
+        print(f"  with - without: period error p99 {dp99:+.0f} us, max {dmax:+.0f} us; tick compute p99 {dtk:+.0f} us")
         lg = c["logger"]
         print(f"  logger: zenoh callback (receive to enqueued) p50 / p99 / max "
               f"{_med([x['callback_us'] for x in lg], 'p50'):.1f} / {_med([x['callback_us'] for x in lg], 'p99'):.1f}"
@@ -226,6 +265,11 @@ def _print_replay(rp: list[dict], what: str, runs: int) -> None:
     print(f"  at the subscriber (vs recorded times)            {_med(rp, 'rx_p50'):.0f} / {_med(rp, 'rx_p99'):.0f}"
           f" / {_med(rp, 'rx_max'):.0f} us, received {_med(rp, 'received'):.0f}; load {_med(rp, 'load'):.2f}; "
           f"replay thread {rp[0]['realtime'].get('loop_scheduler')} on CPU {rp[0]['realtime'].get('loop_cpu')}")
+    print(f"  the machine's floor (an empty deadline loop, same thread setup, before each run) p50 / p99 / max "
+          f"{_med([r['bare'] for r in rp], 'p50'):.0f} / {_med([r['bare'] for r in rp], 'p99'):.0f} / "
+          f"{_med([r['bare'] for r in rp], 'max'):.0f} us; per run p99: "
+          + ", ".join(f"{r['bare']['p99']:.0f}" for r in rp) + " us (replay: "
+          + ", ".join(f"{r['sched']['p99']:.0f}" for r in rp) + ")")
 
 
 if __name__ == "__main__":

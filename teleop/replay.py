@@ -191,8 +191,8 @@ def _bar(frac: float, t_s: float, total_s: float, rate: float, n: int, paused: b
     return f"\r[{'#' * k}{'-' * (w - k)}] {t_s:7.2f}/{total_s:.2f} s  x{rate:g}  {n} msgs{lp}{state}   "
 
 
-def _replay_thread_setup(priority: int = REPLAY_PRIORITY, freeze: bool = False) -> dict:
-    """The calling thread on the loop CPU at SCHED_FIFO ``priority`` (best effort); ``freeze``: gc.freeze first.
+def _replay_thread_setup(priority: int = REPLAY_PRIORITY) -> dict:
+    """The calling thread on the loop CPU at SCHED_FIFO ``priority`` (best effort), garbage frozen.
 
     A thread that sleeps and spins to deadlines is late whenever another process runs on its CPU; on
     the loop CPU, real-time, the OS wakes it on time.  The reader thread runs there too, one priority
@@ -200,19 +200,11 @@ def _replay_thread_setup(priority: int = REPLAY_PRIORITY, freeze: bool = False) 
     waits at most one GIL switch interval for it), whereas a reader on a busy CPU could be preempted
     holding the GIL and stall the replay for the other process's time slice.  zenoh's threads stay off it.
     """
-    from .clock import _realtime_enabled, _set_fifo, loop_cpu, loop_thread_setup
+    from .clock import _set_fifo, loop_thread_setup
 
-    applied = loop_thread_setup(realtime=False) if freeze else {}
-    if not _realtime_enabled():
-        return applied
-    cpu = loop_cpu()
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-            applied["loop_cpu"] = cpu
-        except OSError:
-            pass
-    applied["loop_scheduler"] = _set_fifo(priority)
+    applied = loop_thread_setup(realtime=True)  # the slave loop's placement and priority ...
+    if applied["loop_scheduler"] != "other":
+        applied["loop_scheduler"] = _set_fifo(priority)  # ... below it, so a slave on this machine preempts us
     return applied
 
 
@@ -288,7 +280,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
             kb = _Keyboard()
         except (OSError, ValueError, termios.error):
             kb = None
-    rt = _replay_thread_setup(REPLAY_PRIORITY, freeze=True)
+    rt = _replay_thread_setup(REPLAY_PRIORITY)
     errs: list[int] = []
     n = loops = late = 0
     paused = quit_ = False
