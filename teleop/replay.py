@@ -556,6 +556,7 @@ def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
 
     def close() -> None:
         node.stop()
+        client.close()
         server.close()
 
     sink.close = close  # type: ignore[attr-defined]
