@@ -120,11 +120,20 @@ def _replay(a: argparse.Namespace, stop) -> None:
         topics = [g.strip() for arg in a.topics for g in arg.split(",") if g.strip()]
         o = ReplayOptions(rate=a.rate, loop=a.loop, start_s=a.start, end_s=a.end, topics=topics,
                           progress=False if a.no_progress else None, wait_subscriber_s=a.wait_subscriber)
-        sinks = []
-        if a.viz:
-            from .replay import viz_sink
-            sinks.append(viz_sink(a.robot, a.file))
-        r = run_replay(config_from_args(a, "replay"), a.file, o, stop, sinks)
+        viz = None
+        if a.viz:  # meshcat in a process of its own, subscribed to this replay (it never takes our GIL)
+            o.wait_subscriber_s = max(o.wait_subscriber_s, 30.0)  # its start-up (meshcat, Pinocchio) takes seconds
+            from .replay import viz_process
+            from .transport import free_port, loopback_endpoint
+            port = free_port()
+            a.listen = (a.listen or []) + [loopback_endpoint(port)]
+            viz = viz_process(a.robot, a.file, port)
+            print(f"teleop replay: viewer at {viz.url}", file=sys.stderr)
+        try:
+            r = run_replay(config_from_args(a, "replay"), a.file, o, stop)
+        finally:
+            if viz is not None:
+                viz.stop()
         te = r["timing_error_us"]
         print(f"replayed {r['messages']} messages ({r['loops']} passes) in {r['wall_s']:.3f} s; timing error "
               f"p50 / p99 / max {te['p50'] or 0:.0f} / {te['p99'] or 0:.0f} / {te['max'] or 0:.0f} us, "

@@ -43,7 +43,7 @@ from .errors import ConfigError, TeleopError
 from .recorder import is_derived_topic
 from .recover import open_scanner, read_summary
 
-__all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "ReplayOptions", "ReplayPlan", "plan_replay", "run_replay",
+__all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "viz_sink", "viz_process", "recorded_robot_file", "ReplayOptions", "ReplayPlan", "plan_replay", "run_replay",
            "recorded_tracking", "resimulate", "format_resimulation", "MAX_RATE"]
 
 #: Sleep until this long before a message's deadline, then spin (ns).
@@ -287,12 +287,17 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     t_wall0 = time.monotonic()
     try:
         if o.wait_subscriber_s > 0:
-            # the first topic's subscriber (a subscriber of cbr/<robot>/** matches every topic at once);
-            # then a moment for the others' declarations to arrive
+            # the first subscriber of any topic (one of cbr/<robot>/** matches every topic at once); then a
+            # moment for the other topics' declarations to arrive
             names = sorted(topics.values())
-            if node.wait_matched(names[0], o.wait_subscriber_s, stop):
-                for t in names[1:]:
-                    node.wait_matched(t, 0.05, stop)
+            t_end = time.monotonic() + o.wait_subscriber_s
+            first = None
+            while first is None and time.monotonic() < t_end and not stop.is_set():
+                first = next((t for t in names if node.wait_matched(t, 0.001, stop)), None)
+            if first is not None:
+                for t in names:
+                    if t != first:
+                        node.wait_matched(t, 0.05, stop)
             else:
                 print(f"teleop replay: no subscriber within {o.wait_subscriber_s:g} s; replaying anyway", file=log)
         # the read-ahead filled before the clock starts; no cyclic garbage collection while replaying (the
@@ -523,6 +528,29 @@ def format_resimulation(r: dict) -> str:
     return "\n".join(out)
 
 
+def recorded_robot_file(path: str | Path) -> str:
+    """The robot file named by the recording's ``robot`` metadata record if it exists here, else the default."""
+    from . import DEFAULT_ROBOT_FILE
+
+    fh, sc = open_scanner(path)
+    try:
+        for _ in sc.messages():  # the metadata records come before the first message
+            break
+    finally:
+        fh.close()
+    f = next((dict(m.metadata).get("file") for m in sc.metadata if m.name == "robot"), None)
+    return f if f and Path(f).is_file() else DEFAULT_ROBOT_FILE
+
+
+def viz_process(robot_file: str | None, path: str | Path, replay_port: int):
+    """``teleop viz`` as its own process (``--viz``), subscribed to the replay's listen port ``replay_port``:
+    it draws at its own rate and never takes the replay's GIL.  ``stop()`` it after the replay."""
+    from .transport import free_port, loopback_endpoint
+    from .viz import VizProcess
+
+    return VizProcess(robot_file or recorded_robot_file(path), [loopback_endpoint(replay_port)], free_port())
+
+
 def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
     """A sink drawing the replayed messages in meshcat (``--viz``): teleop.viz's scene fed in-process.
 
@@ -532,19 +560,9 @@ def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
     """
     import cbr
 
-    from . import DEFAULT_ROBOT_FILE
     from . import viz
 
-    robot = robot_file
-    if robot is None:
-        fh, sc = open_scanner(path)
-        try:
-            for _ in sc.messages():
-                break
-        finally:
-            fh.close()
-        f = next((dict(m.metadata).get("file") for m in sc.metadata if m.name == "robot"), None)
-        robot = f if f and Path(f).is_file() else DEFAULT_ROBOT_FILE
+    robot = robot_file or recorded_robot_file(path)
     server = viz.MeshcatServer(0)
     client = viz.MeshcatClient(server.zmq_url, viz.ZMQ_TIMEOUT_S, web_url=server.web_url)
     node = viz.VizNode(viz.RobotScene(cbr.load_robot(robot), client))
