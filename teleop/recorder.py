@@ -137,7 +137,7 @@ def layout_schema(kind: int) -> tuple[str, bytes]:
     and ``unit``; ``trailing`` (or null) is the float64 vector of ``count`` values after ``fixed_size``
     bytes; ``struct`` is the fixed part as a Python :mod:`struct` format.  Unknown kinds get the header only.
     """
-    name, body, trailing = _BODIES.get(kind, ("Unknown", (), None))
+    name, body, trailing = _BODIES.get(kind, (f"Kind{int(kind)}", (), None))  # unknown here: the header only
     fields, fmt, off = [], "<", 0
     for fname, code, n, unit, doc in _HEADER_FIELDS + body:
         size = struct.calcsize("<" + code) * n
@@ -537,12 +537,12 @@ class RecordingWriter:
             sid = self._schema(_STATUS_SCHEMA["title"] if topic == TOPIC_STATUS else "json", "jsonschema",
                                _dumps(_STATUS_SCHEMA if topic == TOPIC_STATUS else {"$schema": _JSON_SCHEMA_DIALECT}))
             cid = self._w.register_channel(key, "json", sid, {"cbr.topic": topic})
-            ch = (cid, None, topic)
+            ch = (cid, None, topic, False)
         else:
-            name, data = layout_schema(kind if kind is not None else 0)
+            name, data = layout_schema(kind if kind is not None else (payload[1] if len(payload) > 1 else 0))
             sid = self._schema(name, LAYOUT_SCHEMA_ENCODING, data)
             cid = self._w.register_channel(key, BINARY_ENCODING, sid, {"cbr.topic": topic, "cbr.docs": "docs/messages.md"})
-            ch = (cid, kind, topic)
+            ch = (cid, kind, topic, True)
         self._channels[key] = ch
         self.counts.setdefault(topic, 0)
         return ch
@@ -587,9 +587,9 @@ class RecordingWriter:
         ch = self._channels.get(key)
         if ch is None:
             ch = self._register(key, payload)
-        cid, kind, topic = ch
+        cid, kind, topic, binary = ch
         seq, t_send = 0, log_time_ns
-        if kind is not None:
+        if binary:  # any binary message (a kind this version does not know too) has the common header
             if len(payload) >= 20:
                 _, _, _, seq, t_send = msg.HEADER.unpack_from(payload, 0)
         elif topic == TOPIC_STATUS:
