@@ -135,7 +135,7 @@ def plan_replay(path: str | Path, o: ReplayOptions) -> ReplayPlan:
     if o.start_s >= dur and dur > 0:
         raise ConfigError(f"--start {o.start_s}: expected 0 <= start < {dur:.3f} s (the recording's duration)")
     end_s = dur if o.end_s is None else o.end_s
-    if not (math.isfinite(end_s) and o.start_s < end_s):
+    if not (math.isfinite(end_s) and (o.start_s < end_s or (o.end_s is None and dur == 0))):  # (one message: 0 s)
         raise ConfigError(f"--end {end_s}: expected a time after --start {o.start_s} s")
     counts = {_topic_of(k, prefix): int(stats.channel_message_counts.get(cid, 0)) for cid, k in sel.items()}
     return ReplayPlan(str(path), prefix, sel, t0, t1, (t0 + int(o.start_s * 1e9), t0 + int(min(end_s, dur) * 1e9)),
