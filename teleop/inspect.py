@@ -1,8 +1,10 @@
 """``teleop inspect FILE``: topics, message counts, rates, duration, schemas and metadata of a recording.
 
-Like ``mcap info``.  The file is read record by record (:class:`teleop.recover.RecordScanner`), so
-a truncated file (a killed logger: no summary section) is reported as far as it can be read, and
-says so; a file that is not MCAP at all, or has no readable channel, is one :class:`ConfigError`.
+Like ``mcap info``: a complete file is described from its summary section (statistics, channels,
+schemas, metadata indexes) and the chunks' message indexes (per-topic first and last times) without
+decompressing a chunk; a file without a usable summary (a killed logger, a damaged summary) is read
+record by record (:class:`teleop.recover.RecordScanner`) as far as it can be, and says so.  A file
+that is not MCAP at all, or has no readable channel, is one :class:`ConfigError`.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from pathlib import Path
 
 from .errors import ConfigError
 from .recorder import is_derived_topic
-from .recover import open_scanner
+from .recover import channel_spans, open_scanner, read_metadata, read_summary
 
 __all__ = ["inspect_recording", "format_inspection"]
 
@@ -26,6 +28,14 @@ def inspect_recording(path: str | Path) -> dict:
     """
     p = Path(path)
     fh, sc = open_scanner(p)
+    try:
+        fast = _from_summary(p, fh, sc.size)
+    except OSError as exc:
+        fh.close()
+        raise ConfigError(f"{str(p)!r}: {exc.strerror}") from None
+    if fast is not None:
+        fh.close()
+        return fast
     topics: dict[str, dict] = {}
     span: dict[str, list[int]] = {}
     start = end = None
@@ -51,8 +61,30 @@ def inspect_recording(path: str | Path) -> dict:
         fh.close()
     if not sc.channels:
         raise ConfigError(f"{str(p)!r}: not a readable MCAP recording (no channel found; {sc.stop_reason})")
-    for ch in sc.channels.values():
-        schema = sc.schemas.get(ch.schema_id)
+    return _result(p, sc.size, sc.complete, sc.stop_reason, sc.channels, sc.schemas, span, start, end,
+                   sc.metadata)
+
+
+def _from_summary(p: Path, fh, size: int) -> dict | None:
+    """The description from the summary section and the message indexes, or None (no usable summary)."""
+    s = read_summary(fh, size)
+    if s is None:
+        return None
+    spans = channel_spans(fh, size, s)
+    md = read_metadata(fh, size, s)
+    counts = s.statistics.channel_message_counts
+    if spans is None or md is None or any(counts.get(c, 0) and c not in spans for c in s.channels):
+        return None
+    span = {s.channels[c].topic: [a, b, int(counts.get(c, 0))] for c, (a, b) in spans.items() if c in s.channels}
+    st = s.statistics
+    start, end = (st.message_start_time, st.message_end_time) if st.message_count else (None, None)
+    return _result(p, size, True, None, s.channels, s.schemas, span, start, end, md)
+
+
+def _result(p: Path, size: int, complete: bool, damaged, channels, schemas, span, start, end, metadata) -> dict:
+    topics: dict[str, dict] = {}
+    for ch in channels.values():
+        schema = schemas.get(ch.schema_id)
         first, last, count = span.get(ch.topic, (0, 0, 0))
         dt = (last - first) * 1e-9
         topics[ch.topic] = {"count": count, "rate_hz": (count - 1) / dt if dt > 0 and count > 1 else 0.0,
@@ -62,9 +94,9 @@ def inspect_recording(path: str | Path) -> dict:
     raw = {k: v for k, v in topics.items() if not v["derived"]}
     return {
         "path": str(p),
-        "bytes": sc.size,
-        "summary": sc.complete,
-        "damaged": sc.stop_reason,
+        "bytes": size,
+        "summary": complete,
+        "damaged": damaged,
         "start_ns": start,
         "end_ns": end,
         "duration_s": (end - start) * 1e-9 if start is not None else 0.0,
@@ -72,7 +104,7 @@ def inspect_recording(path: str | Path) -> dict:
         "derived_messages": sum(t["count"] for k, t in topics.items() if k not in raw),
         "topics": dict(sorted(raw.items())),
         "derived_topics": dict(sorted((k, v) for k, v in topics.items() if k not in raw)),
-        "metadata": {m.name: dict(m.metadata) for m in sc.metadata},
+        "metadata": {m.name: dict(m.metadata) for m in metadata},
     }
 
 

@@ -25,18 +25,20 @@ from typing import BinaryIO, Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Header, Message, Metadata, Schema, Statistics
+from mcap.records import Channel, ChunkIndex, Header, Message, Metadata, MetadataIndex, Schema, Statistics
 
 from .errors import ConfigError
 
-__all__ = ["MAX_CHUNK_BYTES", "RecordScanner", "Footer", "read_footer", "read_summary", "open_scanner", "recover_recording",
+__all__ = ["MAX_CHUNK_BYTES", "RecordScanner", "Footer", "Summary", "read_footer", "read_summary", "channel_spans",
+           "read_metadata", "open_scanner", "recover_recording",
            "format_recovery", "default_recovered_path"]
 
 MAGIC = b"\x89MCAP0\r\n"
 #: A chunk claiming more uncompressed bytes than this is treated as corrupt.
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-_OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x0B, 0x0C, 0x0F
+_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_METADATA = 0x07, 0x08, 0x0B, 0x0C
+_OP_METADATA_INDEX, _OP_DATA_END = 0x0D, 0x0F
 _KNOWN_OPS = set(range(0x01, 0x10))
 _MSG = struct.Struct("<HIQQ")
 _PARSE_ERRORS = (McapError, struct.error, ValueError, EOFError, KeyError, IndexError)
@@ -70,8 +72,69 @@ def read_footer(fh: BinaryIO, size: int) -> Footer | None:
     return Footer(start, offsets, crc)
 
 
-def read_summary(fh: BinaryIO, size: int) -> tuple[Statistics, dict[int, Channel], dict[int, Schema]] | None:
-    """Statistics, channels and schemas from the summary section of a complete file, or None.
+@dataclass
+class Summary:
+    """What the summary section of a complete file holds (the records as mcap.records parses them)."""
+
+    statistics: Statistics
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
+
+
+def _record_at(fh: BinaryIO, size: int, offset: int, op: int) -> bytes | None:
+    """The body of the record of opcode ``op`` at ``offset``, or None (wrong opcode, out of the file)."""
+    if not (8 <= offset <= size - 9):
+        return None
+    fh.seek(offset)
+    hdr = fh.read(9)
+    if len(hdr) != 9 or hdr[0] != op:
+        return None
+    length = struct.unpack_from("<Q", hdr, 1)[0]
+    if length > size - offset - 9:
+        return None
+    return fh.read(length)
+
+
+def channel_spans(fh: BinaryIO, size: int, summary: Summary) -> dict[int, tuple[int, int]] | None:
+    """First and last log time (ns) of every channel, from the chunks' message indexes (no chunk is
+    decompressed), or None when an index is missing or does not parse."""
+    spans: dict[int, list[int]] = {}
+    try:
+        for ci in summary.chunk_indexes:
+            for cid, off in ci.message_index_offsets.items():
+                body = _record_at(fh, size, off, _OP_MESSAGE_INDEX)
+                if body is None or len(body) < 6:
+                    return None
+                n = struct.unpack_from("<I", body, 2)[0]
+                if n % 16 or n > len(body) - 6:
+                    return None
+                times = struct.unpack_from(f"<{n // 8}Q", body, 6)[0::2]
+                if times:
+                    sp = spans.setdefault(cid, [min(times), max(times)])
+                    sp[0], sp[1] = min(sp[0], min(times)), max(sp[1], max(times))
+    except _PARSE_ERRORS:
+        return None
+    return {cid: (a, b) for cid, (a, b) in spans.items()}
+
+
+def read_metadata(fh: BinaryIO, size: int, summary: Summary) -> list[Metadata] | None:
+    """The metadata records the summary's metadata indexes point to, or None when one does not parse."""
+    out = []
+    try:
+        for mi in summary.metadata_indexes:
+            body = _record_at(fh, size, mi.offset, _OP_METADATA)
+            if body is None:
+                return None
+            out.append(Metadata.read(_stream(body)))
+    except _PARSE_ERRORS:
+        return None
+    return out
+
+
+def read_summary(fh: BinaryIO, size: int) -> Summary | None:
+    """The summary section of a complete file (:class:`Summary`), or None.
 
     None when the file has no well-formed footer, no summary section, no statistics record, or a
     summary that does not parse (every record's length is checked against the section first).
@@ -82,7 +145,7 @@ def read_summary(fh: BinaryIO, size: int) -> tuple[Statistics, dict[int, Channel
         return None
     fh.seek(footer.summary_start)
     data = fh.read(end - footer.summary_start)
-    stats, channels, schemas = None, {}, {}
+    stats, channels, schemas, chunks, metas = None, {}, {}, [], []
     pos = 0
     try:
         while pos < len(data):
@@ -102,9 +165,13 @@ def read_summary(fh: BinaryIO, size: int) -> tuple[Statistics, dict[int, Channel
             elif op == _OP_SCHEMA:
                 sc = Schema.read(_stream(body))
                 schemas[sc.id] = sc
+            elif op == _OP_CHUNK_INDEX:
+                chunks.append(ChunkIndex.read(_stream(body)))
+            elif op == _OP_METADATA_INDEX:
+                metas.append(MetadataIndex.read(_stream(body)))
     except _PARSE_ERRORS:
         return None
-    return (stats, channels, schemas) if stats is not None else None
+    return Summary(stats, channels, schemas, chunks, metas) if stats is not None else None
 
 
 class RecordScanner:

@@ -110,7 +110,7 @@ def plan_replay(path: str | Path, o: ReplayOptions) -> ReplayPlan:
     if s is None:
         raise ConfigError(f"{str(path)!r}: no readable summary section (a truncated or damaged recording?); "
                           f"`teleop recover {path}` rewrites it into a complete file")
-    stats, channels, _ = s
+    stats, channels = s.statistics, s.channels
     raw = {cid: c.topic for cid, c in channels.items() if not is_derived_topic(c.topic)}
     if not raw:
         raise ConfigError(f"{str(path)!r}: no recorded topic to replay")

@@ -75,3 +75,23 @@ def test_bad_command_line_is_one_line_and_exit_2(args):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("teleop") and "error:" in lines[0], r.stderr
+
+
+def test_summary_and_scan_agree(tmp_path):
+    """A complete file is described from its summary and message indexes; the same file without its
+    summary section is scanned record by record: the same topics, counts, rates, times and metadata."""
+    from teleop.recover import open_scanner
+
+    fh, sc = open_scanner(SAMPLE)
+    try:
+        for _ in sc.messages():
+            pass
+    finally:
+        fh.close()
+    assert sc.complete
+    cut = tmp_path / "no_summary.mcap"
+    cut.write_bytes(open(SAMPLE, "rb").read()[: sc.valid_bytes])  # the data section, up to its DataEnd
+    full, scanned = inspect_recording(SAMPLE), inspect_recording(cut)
+    assert full["summary"] is True and scanned["summary"] is False
+    for key in ("topics", "derived_topics", "messages", "derived_messages", "start_ns", "end_ns", "metadata"):
+        assert full[key] == scanned[key], key
