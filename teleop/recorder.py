@@ -47,7 +47,7 @@ from typing import BinaryIO
 import cbr
 
 from . import messages as msg
-from .clock import StopFlag
+from .clock import Histogram, StopFlag
 from .errors import ConfigError, DecodeError
 from .transport import (TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, TOPIC_TRACKER, Node,
                         key_prefix, open_session)
@@ -628,13 +628,6 @@ class RecordingWriter:
 
 # ------------------------------------------------------------------ the logger node
 
-def _pct(v: list[float], p: float) -> float | None:
-    if not v:
-        return None
-    s = sorted(v)
-    return s[min(len(s) - 1, int(round(p / 100 * (len(s) - 1))))]
-
-
 def wait_ready(proc, timeout_s: float) -> bool:
     """Wait (at most ``timeout_s``, s) until the ``teleop record`` process ``proc`` (stdout a text pipe)
     prints :data:`READY_LINE`; False on timeout or when it exits first (the caller sees its exit status)."""
@@ -663,7 +656,7 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
     Returns ``{path, messages (per topic), derived, undecodable, flushes, callback_us, writer_lag_us,
     write_us, max_queue, cpu_s}``: ``callback_us`` is the time zenoh's thread spends in the logger's
     callback (receive stamp to enqueued), ``writer_lag_us`` receive-to-written, ``write_us`` the
-    writer's time per message, each {p50, p99, max} in microseconds.
+    writer's time per message, each {n, p50, p99, max} in microseconds (1-us bins).
     """
     desc = cbr.load_robot(robot_file)
     prefix = prefix or key_prefix(desc.name)
@@ -676,22 +669,20 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
     q: queue.SimpleQueue = queue.SimpleQueue()
     rec = RecordingWriter(fh, prefix, recording_metadata(desc, robot_file, session_params), derived_max_hz)
     last_rx = [time.monotonic_ns()]
-    cb_ns: list[int] = []
+    # 1-us histograms: constant memory however long the recording
+    cb_hist, lag_hist, write_hist = Histogram(10_000), Histogram(200_000), Histogram(100_000)
     mono = time.monotonic_ns
 
     def on_sample(key: str, payload: bytes, t_rx: int) -> None:
         q.put((key, payload, t_rx))
         last_rx[0] = t_rx
-        if len(cb_ns) < 2_000_000:
-            cb_ns.append(mono() - t_rx)  # zenoh's thread in this callback: receive stamp to enqueued
+        cb_hist.add_ns(mono() - t_rx)  # zenoh's thread in this callback: receive stamp to enqueued
 
     node = Node(open_session(config), prefix, "logger")
     node.subscribe_keys("**", on_sample)
     if on_ready is not None:
         on_ready()
     done = threading.Event()
-    lag_us: list[float] = []
-    write_us: list[float] = []
     max_q = [0]
     errors: list[BaseException] = []
     flush_s = FLUSH_INTERVAL_S
@@ -707,9 +698,8 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
                 t0 = time.monotonic_ns()
                 rec.write(key, payload, t_rx)
                 t1 = time.monotonic_ns()
-                if len(lag_us) < 2_000_000:
-                    lag_us.append((t1 - t_rx) * 1e-3)
-                    write_us.append((t1 - t0) * 1e-3)
+                lag_hist.add_ns(t1 - t_rx)
+                write_hist.add_ns(t1 - t0)
                 n = q.qsize()
                 if n > max_q[0]:
                     max_q[0] = n
@@ -743,8 +733,5 @@ def run_recorder(config, prefix: str | None, robot_file: str, out: str | None, s
         raise ConfigError(f"recording {str(path)!r} stopped: {errors[0]}")
     return {"path": str(path), "messages": dict(rec.counts), "derived": dict(rec.derived_counts),
             "undecodable": dict(rec.undecodable), "flushes": rec.flushes, "max_queue": max_q[0],
-            "callback_us": {"p50": _pct([x * 1e-3 for x in cb_ns], 50), "p99": _pct([x * 1e-3 for x in cb_ns], 99),
-                            "max": _pct([x * 1e-3 for x in cb_ns], 100)},
-            "writer_lag_us": {"p50": _pct(lag_us, 50), "p99": _pct(lag_us, 99), "max": _pct(lag_us, 100)},
-            "write_us": {"p50": _pct(write_us, 50), "p99": _pct(write_us, 99), "max": _pct(write_us, 100)},
+            "callback_us": cb_hist.summary(), "writer_lag_us": lag_hist.summary(), "write_us": write_hist.summary(),
             "cpu_s": time.process_time(), "published": {}}
