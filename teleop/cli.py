@@ -90,6 +90,10 @@ def _parser() -> argparse.ArgumentParser:
     pe.add_argument("--record", metavar="PATH.mcap", nargs="?", const="",
                     help="record every topic to this MCAP file (no PATH: recordings/<date>_<robot>.mcap)")
     pe.add_argument("--summary-json", metavar="PATH", help="write the summary as JSON")
+    pe.add_argument("--tip-force-n", metavar="FX,FY,FZ",
+                    help="the plant carries this constant tip force (N, segment 0's BDS; one-segment robots)")
+    pe.add_argument("--compensate", choices=("orientation", "position"), default=None,
+                    help="the slave estimates the tip load and restores the tip's orientation or position online")
     pe.add_argument("--viz", action="store_true",
                     help="also run `teleop viz` (meshcat on 127.0.0.1) as a process; control does not wait for it")
     from .viz import add_viz_args
@@ -221,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
                 from .recorder import default_recording_path
                 a.record = str(default_recording_path(cbr.load_robot(a.robot).name))
             o = SessionOptions(seconds=a.seconds, robot_file=a.robot, master=a.master, uncalibrated=a.uncalibrated,
-                               record=a.record, summary_json=a.summary_json, viz=a.viz)
+                               record=a.record, summary_json=a.summary_json, viz=a.viz, tip_force_n=a.tip_force_n,
+                               compensate=a.compensate)
             s = run_session(o, stop)
             print(format_summary(s))
             if a.summary_json:

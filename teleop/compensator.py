@@ -237,29 +237,47 @@ class _SeqBlock:
         return self.last
 
 
-_IN, _OUT = 9, 12  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, (spare), steps, errors, refused
+_IN, _OUT = 9, 14  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
+#                   compute p50 (ms), wall per step p50 (ms)
 
 
 def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
+    import os
+    try:  # a child of the real-time slave inherits SCHED_FIFO: this work must never preempt the 1 kHz loop
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:  # every CPU: normal priority, so the real-time loop preempts it at once where they share one
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):
+        pass
     online = OnlineCompensation(geometry, kappa, target, sigma, components)
     ct = CompensatorThread(online, rate_hz, max_corr)
     sin, sout = _SeqBlock(inputs), _SeqBlock(outputs)
     last = 0.0
+    walls: list[float] = []
     nxt = time.monotonic()
     while not stop.value:
         seq, vals = sin.read()
         if seq != last and seq > 0:
             last = seq
             ct.submit(vals[0:3], vals[3:6], vals[6:9])
-            if ct.step():
+            t0 = time.perf_counter()
+            ok = ct.step()
+            walls.append(time.perf_counter() - t0)
+            del walls[:-200]
+            wall_ms = 1e3 * float(np.median(walls))
+            comp_ms = 1e3 * float(np.median(ct.stats.compute_s[-200:])) if ct.stats.compute_s else math.nan
+            if ok:
                 e = ct.estimate()
                 std = e.std[:2]
                 f = e.force_bds_n
-                sout.write([*ct.correction(), *f, float(std[0]), float(std[1]), 0.0, float(ct.stats.steps),
-                            float(sum(ct.stats.errors.values())), float(ct.stats.refused)])
+                sout.write([*ct.correction(), *f, float(std[0]), float(std[1]), time.monotonic(), float(ct.stats.steps),
+                            float(sum(ct.stats.errors.values())), float(ct.stats.refused), comp_ms, wall_ms])
             else:
                 _, o = sout.read()
                 o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
+                o[12], o[13] = comp_ms, wall_ms
                 sout.write(o)
         nxt += 1.0 / rate_hz
         d = nxt - time.monotonic()
@@ -316,6 +334,11 @@ class CompensatorProcess:
         _, o = self._sout.read()
         return (o[0], o[1], o[2])
 
+    def correction_age_s(self) -> float:
+        """Seconds since the latest correction was computed (inf before the first)."""
+        _, o = self._sout.read()
+        return time.monotonic() - o[8] if o[8] > 0.0 else math.inf
+
     def estimate_force(self) -> tuple[tuple[float, float, float], tuple[float, float]]:
         _, o = self._sout.read()
         return (o[3], o[4], o[5]), (o[6], o[7])
@@ -323,6 +346,11 @@ class CompensatorProcess:
     def counts(self) -> tuple[int, int, int]:
         _, o = self._sout.read()
         return int(o[9]), int(o[10]), int(o[11])
+
+    def step_ms(self) -> tuple[float, float]:
+        """Median (compute, wall) time of the latest 200 steps, ms (wall includes waiting for a CPU)."""
+        _, o = self._sout.read()
+        return o[12], o[13]
 
 
 @dataclass(frozen=True)

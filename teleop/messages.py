@@ -37,6 +37,10 @@ __all__ = [
     "QUATERNION_NORM_TOL",
     "MAX_ABS_POSITION_M",
     "MAX_ABS_JOINT",
+    "MAX_ABS_FORCE_N",
+    "LoadSample",
+    "encode_load",
+    "decode_load",
     "MessageKind",
     "Header",
     "MasterSample",
@@ -83,6 +87,7 @@ class MessageKind(IntEnum):
     STATE = 3
     TRACKER = 4
     STATUS = 5
+    LOAD = 6
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,28 @@ class TrackerMeasurement:
     t_measure_ns: int
     position_m: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class LoadSample:
+    """The plant's tip load (when one is simulated): measured actuation forces and the truth to score against.
+
+    ``tau_measured_n`` (3K) N, load cells with noise (Eq. 34, positive pulling) and ``q_of_tau_m`` (3K) m, the
+    applied actuation they belong to; ``force_true_bds_n`` (3,) the load's true force in segment 0's BDS; the
+    true tip pose and the **reference** pose (world): the unloaded tip for the uncompensated command (the
+    command minus the slave's compensation), what compensation aims for.
+    """
+
+    seq: int
+    t_send_ns: int
+    command_seq: int
+    tip_position_m: tuple[float, float, float]
+    tip_quaternion: tuple[float, float, float, float]
+    reference_position_m: tuple[float, float, float]
+    reference_quaternion: tuple[float, float, float, float]
+    tau_measured_n: tuple[float, ...]
+    q_of_tau_m: tuple[float, ...]
+    force_true_bds_n: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -353,6 +380,53 @@ def decode_tracker(payload: bytes) -> TrackerMeasurement:
     _range(p, MAX_ABS_POSITION_M, "tracker position (m)")
     _unit(qt, "tracker quaternion")
     return TrackerMeasurement(h.seq, h.t_send_ns, t, p, qt)
+
+
+# ------------------------------------------------------------------ tip load
+
+_LOAD_BODY = struct.Struct("<Q3d4d3d4d")
+_LOAD_STRUCTS: dict[int, struct.Struct] = {}
+#: Largest accepted actuation force (N) in a load message.
+MAX_ABS_FORCE_N = 1000.0
+
+
+def encode_load(seq: int, t_send_ns: int, command_seq: int, tip_position_m, tip_quaternion, reference_position_m,
+                reference_quaternion, tau_measured_n: Sequence[float], q_of_tau_m: Sequence[float],
+                force_true_bds_n: Sequence[float]) -> bytes:
+    tau = tuple(float(v) for v in tau_measured_n)
+    qt = tuple(float(v) for v in q_of_tau_m)
+    f = tuple(float(v) for v in force_true_bds_n)
+    if len(tau) != len(qt) or len(tau) % 3 or not tau or len(f) != 3:
+        raise DecodeError("size", f"{len(tau)} forces, {len(qt)} lengths, {len(f)} force components; expected 3K, 3K, 3")
+    vals = tau + qt + f
+    _finite(vals, "load values")
+    st = _LOAD_STRUCTS.get(len(vals))
+    if st is None:
+        st = _LOAD_STRUCTS[len(vals)] = struct.Struct(HEADER.format + _LOAD_BODY.format[1:] + f"{len(vals)}d")
+    return st.pack(SCHEMA_VERSION, MessageKind.LOAD, len(vals), seq, t_send_ns, command_seq,
+                   *(float(v) for v in tip_position_m), *_normalise(tip_quaternion),
+                   *(float(v) for v in reference_position_m), *_normalise(reference_quaternion), *vals)
+
+
+def decode_load(payload: bytes) -> LoadSample:
+    h = peek_header(payload)
+    _check_kind(h, MessageKind.LOAD)
+    if h.count > MAX_COUNT:
+        raise DecodeError("size", f"count {h.count} beyond {MAX_COUNT}")
+    _check_size(payload, HEADER.size + _LOAD_BODY.size + 8 * h.count)
+    if h.count < 9 or (h.count - 3) % 6:
+        raise DecodeError("size", f"count {h.count}: expected 6K + 3 (K >= 1)")
+    b = _LOAD_BODY.unpack_from(payload, HEADER.size)
+    cseq, p, q, pr, qr = b[0], b[1:4], b[4:8], b[8:11], b[11:15]
+    vals = struct.unpack_from(f"<{h.count}d", payload, HEADER.size + _LOAD_BODY.size)
+    _finite(p + q + pr + qr + vals, "load")
+    _range(p + pr, MAX_ABS_POSITION_M, "load poses (m)")
+    n = (h.count - 3) // 2
+    _range(vals[:n] + vals[2 * n:], MAX_ABS_FORCE_N, "load forces (N)")
+    _range(vals[n:2 * n], MAX_ABS_JOINT, "load q (m)")
+    _unit(q, "load tip quaternion")
+    _unit(qr, "load reference quaternion")
+    return LoadSample(h.seq, h.t_send_ns, cseq, p, q, pr, qr, vals[:n], vals[n:2 * n], vals[2 * n:])
 
 
 # ------------------------------------------------------------------ status (JSON)

@@ -92,7 +92,9 @@ from . import messages as msg
 from .clock import loop_thread_setup, RateLoop, StopFlag
 from .errors import DecodeError
 from .geometry import matmul3, matrix_from_rotvec, matvec3, quat_from_matrix
-from .transport import INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node, key_prefix, open_session
+from .errors import ConfigError
+from .transport import (INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_LOAD, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, Node,
+                        key_prefix, open_session)
 
 __all__ = ["ExactInverse", "TruePlant", "PlantOptions", "run_plant", "add_plant_args", "options_from_args",
            "ACTUATOR_RATE_M_S", "TRACKER_RATE_HZ"]
@@ -100,6 +102,15 @@ __all__ = ["ExactInverse", "TruePlant", "PlantOptions", "run_plant", "add_plant_
 PLANT_RATE_HZ = 1000.0
 TRACKER_RATE_HZ = 60.0
 ACTUATOR_RATE_M_S = 0.020
+#: Tip load (issue 10): loaded solves per second (interpolated per tick), load-cell noise (N), the plant's
+#: load message every this many ticks (100 Hz), a spring surface's default stiffness, the largest force.
+TRUTH_RATE_HZ = 100.0
+LOAD_CELL_SIGMA_N = 0.01
+LOAD_PERIOD_TICKS = 10
+CONTACT_STIFFNESS_N_M = 300.0
+MAX_TIP_FORCE_N = 5.0
+#: The loaded model needs a bending plane: straighter commands are solved at this bend (rad).
+LOAD_MIN_BEND_RAD = 1e-3
 TRACKER_POSITION_SIGMA_M = 0.1e-3
 TRACKER_ANGLE_SIGMA_RAD = math.radians(0.2)
 TABLE_THETA_STEP_RAD = math.radians(5.0)
@@ -258,6 +269,11 @@ class PlantOptions:
     seed: int = 0
     model: str = "exact"
     seconds: float | None = None
+    tip_force_n: tuple[float, float, float] | None = None  # a constant tip force, segment 0's BDS
+    contact_plane: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None  # (point m, normal)
+    contact_stiffness_n_m: float = CONTACT_STIFFNESS_N_M
+    load_cell_sigma_n: float = LOAD_CELL_SIGMA_N
+    truth_rate_hz: float = TRUTH_RATE_HZ
 
 
 class TruePlant:
@@ -305,7 +321,18 @@ class TruePlant:
 
     def step(self, q_cmd, dt: float, base_cmd=None):
         """Apply the actuation command ``q_cmd`` (3K,) m and the base command ``base_cmd`` (nq,) (None: hold)
-        for ``dt`` s under the rate limits; returns ``(q, b, p_world, R_world)``."""
+        for ``dt`` s under the rate limits; returns ``(q, b, p_world, R_world)`` (no tip load)."""
+        q, b, p, R = self.step_bds(q_cmd, dt, base_cmd)
+        return (q, b) + self.to_world(p, R)
+
+    def unloaded_tip_bds(self, q):
+        """The unloaded tip pose ``(p, R)`` in BDS for the applied actuation ``q`` (3K,) m."""
+        b = self.bending(q)
+        p, R, _ = self.circ.tip_pose_and_jacobian_fast([(b[2 * k], b[2 * k + 1]) for k in range(self.K)])
+        return p, R
+
+    def step_bds(self, q_cmd, dt: float, base_cmd=None):
+        """:meth:`step` with the tip pose in segment 0's BDS (where a tip load's deflection is added)."""
         lim = self.rate * dt
         q = [qa + max(-lim, min(lim, qc - qa)) for qa, qc in zip(self.q, q_cmd)]
         self.q = q
@@ -316,7 +343,7 @@ class TruePlant:
                 self.q_base = [float(c) for c in base_cmd]
         b = self.bending(q)
         p, R, _ = self.circ.tip_pose_and_jacobian_fast([(b[2 * k], b[2 * k + 1]) for k in range(self.K)])
-        return (q, b) + self.to_world(p, R)
+        return q, b, p, R
 
     def transform_world_from_bds(self):
         """``(p (3,), R 3x3)`` of the BDS in the world at the applied base joints, plain lists."""
@@ -393,6 +420,11 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
     node.declare(TOPIC_STATE)
     node.declare(TOPIC_TRACKER)
     invalid = msg.InvalidCounter()
+    loaded = None
+    if o.tip_force_n is not None or o.contact_plane is not None:
+        loaded = _LoadedTip(desc, plant, o)
+        node.declare(TOPIC_LOAD)
+    seq_l = 0
     cmd = None
 
     def take(payload: bytes):
@@ -401,8 +433,9 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
         except DecodeError as e:
             invalid.add(e)
             return None
-        if len(c.values) != 3 * plant.K:
-            invalid.add(DecodeError("size", f"{len(c.values)} actuators, expected {3 * plant.K}"))
+        if len(c.values) not in (3 * plant.K, 6 * plant.K):
+            invalid.add(DecodeError("size", f"{len(c.values)} values, expected {3 * plant.K} actuators "
+                                            f"(or {6 * plant.K}: q and the slave's compensation)"))
             return None
         return c
 
@@ -439,8 +472,12 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
                     continue
                 base_cmd = bc.values
             c = cmd
-            q_cmd = c.values if c is not None else plant.q
-            q, b, p, R = plant.step(q_cmd, dt, base_cmd)
+            n3 = 3 * plant.K
+            q_cmd = c.values[:n3] if c is not None else plant.q
+            q, b, p, R = plant.step_bds(q_cmd, dt, base_cmd)
+            if loaded is not None:
+                p, R = loaded.tick(q, p, R)
+            p, R = plant.to_world(p, R)
             quat = quat_from_matrix(R)
             node.publish(TOPIC_STATE, msg.encode_state(seq_s, time.monotonic_ns(), c.seq if c else 0, q, b, p, quat,
                                                        plant.q_base))
@@ -452,10 +489,76 @@ def run_plant(config, prefix: str | None, o: PlantOptions, stop: StopFlag) -> di
                 Rm = matmul3(matrix_from_rotvec(tuple(TRACKER_ANGLE_SIGMA_RAD * n[3 + i] for i in range(3))), R)
                 node.publish(TOPIC_TRACKER, msg.encode_tracker(seq_t, time.monotonic_ns(), now, pm, quat_from_matrix(Rm)))
                 seq_t += 1
+            if loaded is not None and loop.ticks % LOAD_PERIOD_TICKS == 0 and loaded.reading is not None:
+                dq = c.values[n3:] if c is not None and len(c.values) == 2 * n3 else (0.0,) * n3
+                p_ref, R_ref = plant.to_world(*plant.unloaded_tip_bds([a - d for a, d in zip(q, dq)]))
+                r = loaded.reading
+                tau = [t + o.load_cell_sigma_n * float(x) for t, x in zip(r.tau_n, rng.normal(size=3))]
+                node.publish(TOPIC_LOAD, msg.encode_load(seq_l, time.monotonic_ns(), c.seq if c else 0, p, quat, p_ref,
+                                                         quat_from_matrix(R_ref), tau, r.q_m, loaded.force_bds_n()))
+                seq_l += 1
             loop.done()
     finally:
         node.close()
-    return {"published": dict(node.published), "invalid": dict(invalid.by_reason), "loop": loop.stats()}
+        if loaded is not None:
+            loaded.stop()
+    out = {"published": dict(node.published), "invalid": dict(invalid.by_reason), "loop": loop.stats()}
+    if loaded is not None:
+        out["tip_load"] = loaded.stats()
+    return out
+
+
+class _LoadedTip:
+    """The tip load in the plant's loop: the loaded truth solved at ``truth_rate_hz`` on the latest applied q
+    in a process of its own (:class:`teleop.tip_load.TruthProcess`: in a thread its solves would hold the GIL
+    for ms and slow the 1 kHz loop), interpolated per tick, its deflection added to the unloaded pose.
+    One subsegment only (teleop.tip_load's model)."""
+
+    def __init__(self, desc, plant: TruePlant, o: PlantOptions):
+        from .tip_load import ConstantForce, SpringContact, TruthProcess
+        if plant.K != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
+            raise ConfigError("a tip load (--tip-force-n, --contact-plane-mm) needs a robot of one segment of one "
+                              f"subsegment (the loaded model of teleop.tip_load); {desc.source} has {plant.K} segments")
+        if o.tip_force_n is not None:
+            load = ConstantForce(o.tip_force_n)
+        else:
+            load = SpringContact(o.contact_plane[0], o.contact_plane[1], o.contact_stiffness_n_m)
+        s = desc.segments[0]
+        g = cbr.SubsegmentGeometry(s.geometry.subsegment_lengths_m[0], s.plant_pitch_radius_m, s.geometry.tubes)
+        self.thread = TruthProcess(g, plant.kappas[0], load, o.truth_rate_hz, o.seed).start()
+        self.plant = plant
+        self.reading = None
+
+    def tick(self, q, p, R):
+        self.thread.set_q(self._bent(q[:3]))
+        r = self.thread.read()
+        self.reading = r
+        if r is None:
+            return p, R
+        pl, Rl = r.apply(p, R)
+        return pl.tolist(), Rl.tolist()
+
+    def _bent(self, q):
+        """The planar loaded model needs a bending plane: a command bent less than ``LOAD_MIN_BEND_RAD``
+        (straight at start-up) is solved at that bend, in its own direction (x_b if none)."""
+        P, xy, k = self.plant.pinv[0], self.plant.xy[0], self.plant.kappas[0]
+        u = (P[0][0] * q[0] + P[0][1] * q[1] + P[0][2] * q[2]) / k
+        v = (P[1][0] * q[0] + P[1][1] * q[1] + P[1][2] * q[2]) / k
+        th = math.hypot(u, v)
+        if th >= LOAD_MIN_BEND_RAD:
+            return q
+        cu, cv = (u / th, v / th) if th > 0.0 else (1.0, 0.0)
+        du, dv = LOAD_MIN_BEND_RAD * cu - u, LOAD_MIN_BEND_RAD * cv - v
+        return [qi - k * (x * du - y * dv) for qi, (x, y) in zip(q, xy)]
+
+    def force_bds_n(self):
+        return self.thread.latest_force_bds_n()
+
+    def stop(self) -> None:
+        self.thread.stop()
+
+    def stats(self) -> dict:
+        return self.thread.stats()
 
 
 def add_plant_args(p: argparse.ArgumentParser) -> None:
@@ -466,15 +569,47 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=("exact", "circular"), default="exact", help="the true robot's model")
     p.add_argument("--seed", type=int, default=0, help="tracker noise seed")
     p.add_argument("--seconds", type=float, default=None)
+    g = p.add_argument_group("tip load (one-segment robots; the loaded exact model at --truth-rate-hz)")
+    g.add_argument("--tip-force-n", metavar="FX,FY,FZ", help="a constant tip force in segment 0's BDS, N")
+    g.add_argument("--contact-plane-mm", metavar="PX,PY,PZ,NX,NY,NZ",
+                   help="a spring-like surface: a point (mm) and its outward normal, BDS")
+    g.add_argument("--contact-stiffness-n-m", type=float, default=CONTACT_STIFFNESS_N_M)
+    g.add_argument("--load-cell-sigma-n", type=float, default=LOAD_CELL_SIGMA_N, help="actuation force noise, N")
+    g.add_argument("--truth-rate-hz", type=float, default=TRUTH_RATE_HZ, help="loaded solves per second")
 
 
 def options_from_args(a: argparse.Namespace) -> PlantOptions:
-    from .errors import ConfigError
     if not (0 < a.rate_hz <= 10_000):
         raise ConfigError(f"--rate-hz {a.rate_hz}: expected 0 < rate <= 10000")
     if a.kappa is not None and not (0 < a.kappa <= 10):
         raise ConfigError(f"--kappa {a.kappa}: expected 0 < kappa <= 10")
     if not (a.actuator_rate_mm_s > 0):
         raise ConfigError(f"--actuator-rate-mm-s {a.actuator_rate_mm_s}: expected > 0")
+    force = contact = None
+    if a.tip_force_n is not None and a.contact_plane_mm is not None:
+        raise ConfigError("--tip-force-n and --contact-plane-mm: give one tip load")
+    if a.tip_force_n is not None:
+        force = _floats("--tip-force-n", a.tip_force_n, 3, MAX_TIP_FORCE_N, "N")
+    if a.contact_plane_mm is not None:
+        v = _floats("--contact-plane-mm", a.contact_plane_mm, 6, 1e4, "mm / -")
+        if math.hypot(*v[3:]) == 0.0:
+            raise ConfigError(f"--contact-plane-mm {a.contact_plane_mm!r}: the normal (last three) must not be zero")
+        contact = (tuple(x * 1e-3 for x in v[:3]), v[3:])
+    if not (0 < a.contact_stiffness_n_m <= 1e6):
+        raise ConfigError(f"--contact-stiffness-n-m {a.contact_stiffness_n_m}: expected 0 < k <= 1e6")
+    if not (0 <= a.load_cell_sigma_n <= 10):
+        raise ConfigError(f"--load-cell-sigma-n {a.load_cell_sigma_n}: expected 0 <= sigma <= 10")
+    if not (1 <= a.truth_rate_hz <= 1000):
+        raise ConfigError(f"--truth-rate-hz {a.truth_rate_hz}: expected 1 <= rate <= 1000")
     return PlantOptions(a.robot, a.rate_hz, TRACKER_RATE_HZ, a.actuator_rate_mm_s * 1e-3, a.kappa, a.seed, a.model,
-                        a.seconds)
+                        a.seconds, force, contact, a.contact_stiffness_n_m, a.load_cell_sigma_n, a.truth_rate_hz)
+
+
+def _floats(option: str, text: str, n: int, limit: float, unit: str) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{option} {text!r}: expected {n} comma-separated numbers ({unit})") from None
+    if len(v) != n or not all(math.isfinite(x) and abs(x) <= limit for x in v):
+        raise ConfigError(f"{option} {text!r}: expected {n} finite numbers, each within +-{limit:g} ({unit})")
+    return v

@@ -39,7 +39,7 @@ from .clock import StopFlag
 from .errors import DecodeError, TeleopError
 from .geometry import matmul3, matrix_from_quat, rotation_angle, transpose3
 from .slave import State
-from .transport import (TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, TOPIC_TRACKER, TOPICS, Node,
+from .transport import (TOPIC_LOAD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, TOPIC_TRACKER, TOPICS, Node,
                         free_port, key_prefix, loopback_endpoint, make_config, open_session)
 
 __all__ = ["RESULT_PREFIX", "STOP_TIMEOUT_S", "SessionOptions", "Monitor", "run_session", "format_summary"]
@@ -65,6 +65,8 @@ class SessionOptions:
     extra_master_args: list = field(default_factory=list)
     extra_slave_args: list = field(default_factory=list)
     extra_plant_args: list = field(default_factory=list)
+    tip_force_n: str | None = None  # "FX,FY,FZ" (N, BDS) for the plant
+    compensate: str | None = None  # "orientation" | "position" for the slave
 
 
 def _tilt(R, z_bds) -> float:
@@ -114,6 +116,9 @@ class Monitor:
         self.err_bend: list[float] = []
         self.trk_p: list[float] = []
         self.trk_a: list[float] = []
+        self.load_p: list[float] = []  # true tip vs the unloaded tip of the uncompensated command (plant/load)
+        self.load_a: list[float] = []
+        self.load_force: list = []
         self.status: msg.SlaveStatus | None = None
         self.final_status: msg.SlaveStatus | None = None
         self.states_seen: list[str] = []
@@ -168,6 +173,14 @@ class Monitor:
                         tp, tR = self._target
                         self.trk_p.append(math.dist(tp, m.position_m))
                         self.trk_a.append(rotation_angle(matmul3(tR, transpose3(matrix_from_quat(m.quaternion)))))
+                elif topic == TOPIC_LOAD:
+                    ld = msg.decode_load(payload)
+                    self._seq(topic, ld.seq)
+                    if self._target is not None:  # while following, like the tracking errors
+                        self.load_p.append(math.dist(ld.tip_position_m, ld.reference_position_m))
+                        self.load_a.append(rotation_angle(matmul3(matrix_from_quat(ld.tip_quaternion),
+                                                                  transpose3(matrix_from_quat(ld.reference_quaternion)))))
+                        self.load_force = list(ld.force_true_bds_n)
                 elif topic == TOPIC_MASTER:
                     self._seq(topic, msg.decode_master(payload).seq)
                 elif topic == TOPIC_STATUS:
@@ -247,8 +260,10 @@ def run_session(o: SessionOptions, stop: StopFlag, log=sys.stderr) -> dict:
             start("logger", ["--robot", o.robot_file, "--out", o.record] + [a for m in meta for a in ("--meta", m)])
             from .recorder import wait_ready  # subscribed before the others start: it records their first messages
             wait_ready(procs["logger"], READY_TIMEOUT_S)
-        start("plant", ["--robot", o.robot_file] + o.extra_plant_args)
-        start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else []) + o.extra_slave_args)
+        start("plant", ["--robot", o.robot_file] + (["--tip-force-n", o.tip_force_n] if o.tip_force_n else [])
+              + o.extra_plant_args)
+        start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else [])
+              + (["--compensate", o.compensate] if o.compensate else []) + o.extra_slave_args)
         if o.viz:  # only subscribes: nothing waits for it, and the session goes on if it dies
             from .viz import VizProcess
             viz = VizProcess(o.robot_file, [loopback_endpoint(ports[n]) for n in names], free_port(), env=env)
@@ -349,6 +364,12 @@ def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict
         "stop_s": stop_times,
         "exit_codes": codes,
     }
+    if mon.load_p or o.tip_force_n or o.compensate:
+        comp = st.get("compensation", {})
+        summary["tip_load"] = {"force_true_bds_n": mon.load_force, "compensate": o.compensate,
+                               "error_rms": {"position_m": _rms(mon.load_p), "angle_rad": _rms(mon.load_a),
+                                             "samples": len(mon.load_p)},
+                               "compensation": comp}
     if o.record:
         summary["record"] = results.get("logger", {})
     return summary
@@ -372,6 +393,17 @@ def format_summary(s: dict) -> str:
         ("messages published / invalid / dropped", f"{m['published']} / {m['invalid']} / {m['dropped']}"),
         ("slave states", " -> ".join(s["slave"]["states"])),
     ]
+    if "tip_load" in s:
+        tl = s["tip_load"]
+        er = tl["error_rms"]
+        comp = tl.get("compensation") or {}
+        rows.append(("tip load (true force, BDS)", ", ".join(f"{v:.3f}" for v in tl["force_true_bds_n"]) + " N"))
+        rows.append((f"load error RMS ({tl['compensate'] or 'no'} compensation)",
+                     f"{f(er['position_m'], 1e3, '{:.4f}')} mm, {f(er['angle_rad'], 180 / math.pi, '{:.4f}')} deg "
+                     f"({er['samples']} samples; true tip vs the unloaded tip of the uncompensated command)"))
+        if comp:
+            rows.append(("compensator steps / errors / refused", f"{comp.get('steps')} / {comp.get('errors')} / "
+                                                                 f"{comp.get('refused')}"))
     if "viz" in s:
         from .viz import format_viz_summary
         rows.append(("viewer (teleop viz)", format_viz_summary(s["viz"])))

@@ -77,7 +77,8 @@ from . import messages as msg
 from .clock import loop_thread_setup, Histogram, RateLoop, StopFlag
 from .errors import DecodeError
 from .geometry import matmul3, matrix_from_quat, matvec3, quat_from_matrix, rotation_angle, rotvec_from_matrix, transpose3
-from .transport import (INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, Node,
+from .transport import (INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_LOAD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE,
+                        TOPIC_STATUS, Node,
                         key_prefix, open_session)
 
 __all__ = [
@@ -110,6 +111,10 @@ BASE_WEIGHT = 1e4
 DLS_DAMPING = 1e-3
 ROTATION_WEIGHT_M_PER_RAD = 0.02
 STATUS_PERIOD_TICKS = 50  # 20 Hz
+#: --compensate: a correction older than this (s) is not applied (10 periods of the 100 Hz compensator).
+COMPENSATION_MAX_AGE_S = 0.1
+#: --compensate works on commands bent at least this much (rad); straighter ones get no correction.
+COMPENSATION_MIN_BEND_RAD = math.radians(3.0)
 BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
 PHASE_TARGET_NS = 80_000
 PHASE_GAIN = 0.1
@@ -159,6 +164,8 @@ class SlaveOptions:
     max_joint_accel: float = MAX_JOINT_ACCEL
     base_weight: float = BASE_WEIGHT
     lock_base: bool = False
+    compensate: str | None = None  # None | "orientation" | "position" (issue 10)
+    load_cell_sigma_n: float = 0.01
     registration_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     phase_lock: bool = True
     master_hold: bool = True
@@ -481,8 +488,9 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     prefix = prefix or key_prefix(desc.name)
     ctl = SlaveController(robot, opts)
     node = Node(open_session(config), prefix, "slave")
-    invalid = {"master": msg.InvalidCounter(), "state": msg.InvalidCounter()}
+    invalid = {"master": msg.InvalidCounter(), "state": msg.InvalidCounter(), "load": msg.InvalidCounter()}
     master, plant = _Latest(), _Latest()
+    comp = _start_compensator(desc, opts) if opts.compensate else None
     lock = threading.Lock()
 
     def on_master(payload: bytes, t_rx: int) -> None:
@@ -501,7 +509,8 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
 
     def take_states(t_rx: int) -> None:
         """Decode every plant state waiting in the ring (after the tick's command is out): the plant
-        watchdog (100 ms) needs only the receive time to within a tick."""
+        watchdog (100 ms) needs only the receive time to within a tick.  With compensation, the latest
+        load message goes to the compensator with the uncompensated command."""
         for payload in states.drain():
             try:
                 s = msg.decode_state(payload)
@@ -510,12 +519,24 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
                 continue
             plant.sample, plant.rx_ns = s, t_rx
             plant.count += 1
+        if comp is not None:
+            latest = None
+            for payload in loads.drain():
+                try:
+                    latest = msg.decode_load(payload)
+                except DecodeError as e:
+                    invalid["load"].add(e)
+            # only while following and bent: near straight the load is poorly observable (cbr.estimation)
+            if latest is not None and len(latest.tau_measured_n) == 3 and ctl.state == State.FOLLOWING \
+                    and math.hypot(ctl.b[0], ctl.b[1]) >= COMPENSATION_MIN_BEND_RAD:
+                comp.submit(ctl.q, latest.q_of_tau_m, latest.tau_measured_n)
 
     for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
         node.declare(t)
     node.declare(TOPIC_STATUS, drop=False)
     node.subscribe(TOPIC_MASTER, on_master)
     states = node.inbox(TOPIC_STATE, INBOX_CAPACITY)
+    loads = node.inbox(TOPIC_LOAD, 64) if comp is not None else None
     rt = loop_thread_setup(realtime=True)
     loop = RateLoop(int(round(1e9 / opts.rate_hz)))
     seq = {"q": 0, "base": 0, "status": 0}
@@ -567,8 +588,16 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
                 lat["wait"].add_ns(max(0, now - rx))
                 lat["tick"].add_ns(t_cmd - now)
             last_mseq = s.seq if s is not None else -1
+            values, flags = out.q_m, out.flags
+            if comp is not None:
+                # a correction is right only near the configuration it was computed for: a stale one (the
+                # compensator stalled or fails, e.g. straight) is dropped rather than held
+                age = comp.correction_age_s()
+                dq = comp.correction() if age <= COMPENSATION_MAX_AGE_S else (0.0,) * len(ctl.q)
+                values, f = _compensated(ctl, dq)
+                flags |= f
             node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], t_cmd, mseq, mt, int(out.state),
-                                                         out.flags, out.target_p, out.target_quat, out.q_m))
+                                                         flags, out.target_p, out.target_quat, values))
             seq["q"] += 1
             loop.done()
             take_states(now)
@@ -578,18 +607,62 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
                                                                 out.target_quat, out.base_q))
                 seq["base"] += 1
             if loop.ticks % STATUS_PERIOD_TICKS == 0:
-                node.publish(TOPIC_STATUS, _status(ctl, loop, invalid, node, seq["status"], final=False))
+                node.publish(TOPIC_STATUS, _status(ctl, loop, invalid, node, seq["status"], final=False, comp=comp))
                 seq["status"] += 1
-        body = _status_body(ctl, loop, invalid, node, final=True)
+        body = _status_body(ctl, loop, invalid, node, final=True, comp=comp)
         node.publish(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(), body))
         time.sleep(0.05)  # let the final status leave before the session closes
         return body
     finally:
         node.close()
+        if comp is not None:
+            comp.stop()
 
 
-def _status_body(ctl: SlaveController, loop: RateLoop, invalid, node: Node, final: bool) -> dict:
+def _start_compensator(desc, opts: SlaveOptions):
+    """Online wrench estimation + shape restoration (:class:`teleop.compensator.CompensatorProcess`, 100 Hz in
+    a process of its own: it would share the GIL with the loop in a thread).  One segment of one subsegment."""
+    from .compensator import CompensatorProcess
+    from .errors import ConfigError
+    if len(desc.segments) != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
+        raise ConfigError(f"--compensate needs a robot of one segment of one subsegment; {desc.source} has "
+                          f"{len(desc.segments)} segments")
+    s = desc.segments[0]
+    g = cbr.SubsegmentGeometry(s.geometry.subsegment_lengths_m[0], s.geometry.pitch_radius_m, s.geometry.tubes)
+    cp = CompensatorProcess(g, s.calibration.kappa, opts.compensate, max(opts.load_cell_sigma_n, 1e-4))
+    return cp.start()
+
+
+def _finite_or_none(v: float) -> float | None:
+    """The status is strict JSON: no NaN (not measured yet is null)."""
+    return v if math.isfinite(v) else None
+
+
+def _compensated(ctl: SlaveController, dq) -> tuple[list, int]:
+    """``q + dq`` inside the strokes, then ``dq`` actually applied: the 6K values of a compensated command."""
+    if not all(math.isfinite(d) for d in dq) or len(dq) != len(ctl.q):
+        dq = (0.0,) * len(ctl.q)
+    flags = 0
+    q_out = []
+    for q, d, lo, hi in zip(ctl.q, dq, ctl._q_lo, ctl._q_hi):
+        x = q + d
+        if x < lo or x > hi:
+            x = min(max(x, lo), hi)
+            flags |= Flags.STROKE
+        q_out.append(x)
+    return q_out + [x - q for x, q in zip(q_out, ctl.q)], flags
+
+
+def _status_body(ctl: SlaveController, loop: RateLoop, invalid, node: Node, final: bool, comp=None) -> dict:
     body = ctl.status_body()
+    if comp is not None:
+        steps, errors, refused = comp.counts()
+        f, std = comp.estimate_force()
+        step_ms = comp.step_ms()
+        body["compensation"] = {"target": ctl.opts.compensate, "steps": steps, "errors": errors, "refused": refused,
+                                "step_ms_p50": {"compute": _finite_or_none(step_ms[0]), "wall": _finite_or_none(step_ms[1])},
+                                "correction_m": list(comp.correction()), "force_estimate_bds_n": list(f),
+                                "force_std_n": list(std)}
     body["loop"] = loop.stats() if (final or loop.ticks % (10 * STATUS_PERIOD_TICKS) == 0) else {
         "ticks": loop.ticks, "rate_hz": loop.rate_hz()}
     body["invalid"] = {k: dict(v.by_reason) for k, v in invalid.items()}
@@ -598,9 +671,9 @@ def _status_body(ctl: SlaveController, loop: RateLoop, invalid, node: Node, fina
     return body
 
 
-def _status(ctl, loop, invalid, node, seq, final) -> bytes:
+def _status(ctl, loop, invalid, node, seq, final, comp=None) -> bytes:
     return msg.encode_status(seq, time.monotonic_ns(), ctl.state.name.lower(),
-                             _status_body(ctl, loop, invalid, node, final))
+                             _status_body(ctl, loop, invalid, node, final, comp))
 
 
 def add_slave_args(p: argparse.ArgumentParser) -> None:
@@ -618,6 +691,10 @@ def add_slave_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-master-hold", action="store_true",
                    help="never wait past a deadline (up to %d us) for a master sample that is due" % (MASTER_HOLD_NS // 1000))
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--compensate", choices=("orientation", "position"), default=None,
+                   help="estimate the tip load from the plant's actuation forces and restore the tip's orientation "
+                        "or position online (100 Hz, one-segment robots)")
+    p.add_argument("--load-cell-sigma-n", type=float, default=0.01, help="the estimator's actuation-force noise, N")
 
 
 def options_from_args(a: argparse.Namespace) -> SlaveOptions:
@@ -632,6 +709,8 @@ def options_from_args(a: argparse.Namespace) -> SlaveOptions:
         raise ConfigError(f"--rate-hz {a.rate_hz}: expected 0 < rate <= 10000")
     if not (0 < a.scale <= 10):
         raise ConfigError(f"--scale {a.scale}: expected 0 < scale <= 10")
+    if not (0 < a.load_cell_sigma_n <= 10):
+        raise ConfigError(f"--load-cell-sigma-n {a.load_cell_sigma_n}: expected 0 < sigma <= 10")
     if not (0 < a.base_weight <= 1e12):
         raise ConfigError(f"--base-weight {a.base_weight}: expected 0 < weight <= 1e12")
     if not (0 < a.watchdog_ms <= 10_000):
@@ -640,4 +719,4 @@ def options_from_args(a: argparse.Namespace) -> SlaveOptions:
                         align_tol_rad=math.radians(a.align_tol_deg), watchdog_s=a.watchdog_ms * 1e-3,
                         registration_rpy_rad=rpy, phase_lock=not a.no_phase_lock,
                         master_hold=not a.no_master_hold, seconds=a.seconds, base_weight=a.base_weight,
-                        lock_base=a.lock_base)
+                        lock_base=a.lock_base, compensate=a.compensate, load_cell_sigma_n=a.load_cell_sigma_n)

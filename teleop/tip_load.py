@@ -360,7 +360,128 @@ class TruthThread(PeriodicThread):
         return TruthReading(lerp(d0, d1), lerp(r0, r1), lerp(s0.tau_n, s1.tau_n), lerp(s0.lengths_m, s1.lengths_m),
                             lerp(s0.q_m, s1.q_m), t - t1)
 
+    def latest_force_bds_n(self) -> tuple[float, float, float]:
+        """The load's true force (BDS, N) of the latest solve (zeros before the first)."""
+        with self._lock:
+            samples = list(self._samples)
+        return tuple(float(v) for v in samples[-1][1].force_bds_n) if samples else (0.0, 0.0, 0.0)
+
     def stats(self) -> dict:
         ts = np.array(self.solve_times_s) if self.solve_times_s else np.array([math.nan])
         return {"solves": self.solves, "errors": dict(self.errors), "rate_hz": 1.0 / self.period_s,
                 "solve_ms_p50": float(np.median(ts) * 1e3), "solve_ms_p99": float(np.percentile(ts, 99) * 1e3)}
+
+
+#: One published truth sample in :class:`TruthProcess`'s shared block: time, deflection (3), rotation
+#: vector (3), tau (3), lengths (3), q (3), force (3).
+_SAMPLE = 19
+
+
+def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -> None:
+    import os
+
+    from .compensator import _SeqBlock
+    try:  # a child of a node must never compete with a real-time loop
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:  # every CPU: normal priority, so the real-time loop preempts it at once where they share one
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):
+        pass
+    truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed)
+    sin, sout = _SeqBlock(inputs), _SeqBlock(outputs)
+    prev = [0.0] * _SAMPLE
+    solves = errors = 0
+    times: list[float] = []
+    nxt = time.monotonic()
+    while not stop.value:
+        seq, q = sin.read()
+        if seq > 0:
+            try:
+                s = truth.solve(q[:3])
+            except CbrError:
+                errors += 1
+            else:
+                solves += 1
+                times.append(s.solve_s)
+                cur = [time.monotonic(), *s.deflection_m, *s.deflection_rotvec, *s.tau_n, *s.lengths_m, *s.q_m,
+                       *s.force_bds_n]
+                p50 = float(np.median(times[-200:]))
+                sout.write(prev + cur + [float(solves), float(errors), p50])
+                prev = cur
+            if errors and solves == 0:
+                _, o = sout.read()
+                o[2 * _SAMPLE + 1] = float(errors)
+                sout.write(o)
+        nxt += 1.0 / rate_hz
+        d = nxt - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        else:
+            nxt = time.monotonic()
+
+
+class TruthProcess:
+    """:class:`TruthThread`'s work in a process of its own: a loaded solve holds the GIL for milliseconds,
+    which in a thread slows the plant's 1 kHz loop down to a few hundred Hz.  Same interface
+    (``set_q``, ``read``, ``latest_force_bds_n``, ``stats``, ``stop``); shared memory with a seqlock."""
+
+    def __init__(self, geometry: SubsegmentGeometry, kappa: float, load: TipLoad, rate_hz: float = TRUTH_RATE_HZ,
+                 seed: int = 0):
+        import multiprocessing as mp
+
+        from .compensator import _SeqBlock
+        r = float(rate_hz)
+        if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
+            raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
+        self._ctx = mp.get_context("spawn")
+        self._in = self._ctx.RawArray("d", 1 + 3)
+        self._out = self._ctx.RawArray("d", 1 + 2 * _SAMPLE + 3)
+        self._stop = self._ctx.RawValue("b", 0)
+        self._args = (geometry, float(kappa), load, int(seed), r)
+        self._sin, self._sout = _SeqBlock(self._in), _SeqBlock(self._out)
+        self._proc = None
+        self.rate_hz = r
+
+    def start(self) -> "TruthProcess":
+        self._proc = self._ctx.Process(target=_truth_worker, args=(self._in, self._out, self._stop) + self._args,
+                                       name="loaded-truth", daemon=True)
+        self._proc.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.value = 1
+        if self._proc is not None:
+            self._proc.join(timeout_s)
+            if self._proc.is_alive():
+                self._proc.terminate()
+
+    def set_q(self, q_m) -> None:
+        self._sin.write([float(v) for v in q_m[:3]])
+
+    def read(self, now_s: float | None = None) -> TruthReading | None:
+        """Interpolated truth at ``now_s`` (time.monotonic()), as :meth:`TruthThread.read`; None before the
+        first solve."""
+        _, o = self._sout.read()
+        s0, s1 = o[:_SAMPLE], o[_SAMPLE:2 * _SAMPLE]
+        t1 = s1[0]
+        if t1 <= 0.0:
+            return None
+        t = time.monotonic() if now_s is None else now_s
+        if s0[0] <= 0.0:
+            a, s0 = 1.0, s1
+        else:
+            a = min(1.0, max(0.0, (t - t1) / max(t1 - s0[0], 1e-9)))
+        lerp = lambda i: tuple((1.0 - a) * s0[i + k] + a * s1[i + k] for k in range(3))  # noqa: E731
+        return TruthReading(lerp(1), lerp(4), lerp(7), lerp(10), lerp(13), t - t1)
+
+    def latest_force_bds_n(self) -> tuple[float, float, float]:
+        _, o = self._sout.read()
+        return tuple(o[_SAMPLE + 16:_SAMPLE + 19])
+
+    def stats(self) -> dict:
+        _, o = self._sout.read()
+        n = 2 * _SAMPLE
+        return {"solves": int(o[n]), "errors": int(o[n + 1]), "rate_hz": self.rate_hz, "solve_ms_p50": 1e3 * o[n + 2],
+                "process": True}

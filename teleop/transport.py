@@ -40,6 +40,7 @@ __all__ = [
     "TOPIC_STATUS",
     "TOPIC_STATE",
     "TOPIC_TRACKER",
+    "TOPIC_LOAD",
     "TOPICS",
     "key_prefix",
     "free_port",
@@ -63,7 +64,8 @@ TOPIC_BASE_CMD = "slave/base_cmd"
 TOPIC_STATUS = "slave/status"
 TOPIC_STATE = "plant/state"
 TOPIC_TRACKER = "plant/tracker"
-TOPICS = (TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_BASE_CMD, TOPIC_STATUS, TOPIC_STATE, TOPIC_TRACKER)
+TOPIC_LOAD = "plant/load"  # only with a simulated tip load (teleop plant --tip-force-n / --contact-plane-mm)
+TOPICS = (TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_BASE_CMD, TOPIC_STATUS, TOPIC_STATE, TOPIC_TRACKER, TOPIC_LOAD)
 
 _ENDPOINT = re.compile(r"^(tcp|udp|quic|tls|unixsock-stream)/.+$")
 

@@ -85,6 +85,11 @@ def _check_valid(kind: str, d) -> None:
         assert len(d.q_m) == 3 * d.n_segments and len(d.bending_rad) == 2 * d.n_segments
     elif kind == "tracker":
         floats, quats = list(d.position_m), [d.quaternion]
+    elif kind == "load":
+        floats = list(d.tip_position_m) + list(d.reference_position_m) + list(d.q_of_tau_m)
+        quats = [d.tip_quaternion, d.reference_quaternion]
+        assert len(d.tau_measured_n) == len(d.q_of_tau_m) and len(d.force_true_bds_n) == 3
+        assert all(math.isfinite(v) and abs(v) <= m.MAX_ABS_FORCE_N for v in d.tau_measured_n + d.force_true_bds_n)
     elif kind == "status":
         assert isinstance(d.seq, int) and isinstance(d.state, str)
     assert all(math.isfinite(v) and abs(v) <= 10.0 for v in floats)
@@ -169,3 +174,12 @@ def test_fuzz_status():
     t = _fuzz("status")
     _assert_counted(t)
     assert {"json", "size"} <= set(t.counter.by_reason)
+
+
+def test_fuzz_load():
+    VALID["load"] = m.encode_load(1, 2, 3, (0, 0, 0.03), Q, (0, 0.001, 0.03), Q, (1.0, -0.5, -0.5), (1e-3, -5e-4, -5e-4),
+                                  (0.5, 0.0, 0.0))
+    DECODERS["load"] = m.decode_load
+    t = _fuzz("load")
+    _assert_counted(t)
+    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
