@@ -52,6 +52,7 @@ from cbr.errors import CbrError, ParameterError
 from cbr.estimation import WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
 from cbr.params import SubsegmentGeometry
 
+from .shared import SeqBlock, SpawnedWorker, worker_process_setup
 from .tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 
 __all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "offline_trial", "TrialResult", "circular_q",
@@ -203,57 +204,15 @@ class CompensatorThread(PeriodicThread):
         return True
 
 
-class _SeqBlock:
-    """A seqlock over a shared array of doubles: one writer, any readers, no lock for the reader.
-
-    Layout: [sequence, values...]; the writer makes the sequence odd, writes, makes it even; a reader
-    retries while it is odd or changed under it.
-    """
-
-    def __init__(self, arr):
-        self.a = arr
-        self.last = (0.0, [0.0] * (len(arr) - 1))  # the last consistent read
-
-    def write(self, values) -> None:
-        a = self.a
-        s = a[0]
-        a[0] = s + 1.0
-        for i, v in enumerate(values, start=1):
-            a[i] = v
-        a[0] = s + 2.0
-
-    def read(self) -> tuple[float, list[float]]:
-        """(sequence, values); after 1000 torn attempts (a writer stopped mid-write) the last
-        consistent read, so that a reader never spins for long."""
-        a = self.a
-        n = len(a)
-        for _ in range(1000):
-            s = a[0]
-            if int(s) % 2 == 0:
-                vals = a[1:n]
-                if a[0] == s:
-                    self.last = (s, vals)
-                    return s, vals
-        return self.last
-
-
 _IN, _OUT = 9, 14  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
 #                   compute p50 (ms), wall per step p50 (ms)
 
 
 def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
-    import os
-    try:  # a child of the real-time slave inherits SCHED_FIFO: this work must never preempt the 1 kHz loop
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:  # every CPU: normal priority, so the real-time loop preempts it at once where they share one
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    except (AttributeError, OSError):
-        pass
+    worker_process_setup()
     online = OnlineCompensation(geometry, kappa, target, sigma, components)
     ct = CompensatorThread(online, rate_hz, max_corr)
-    sin, sout = _SeqBlock(inputs), _SeqBlock(outputs)
+    sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     last = 0.0
     walls: list[float] = []
     nxt = time.monotonic()
@@ -287,7 +246,7 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
             nxt = time.monotonic()
 
 
-class CompensatorProcess:
+class CompensatorProcess(SpawnedWorker):
     """:class:`CompensatorThread`'s work in its own process (no GIL shared with the 1 kHz loop).
 
     Same exchange: ``submit(q_cmd, q_applied, tau)`` and ``correction()`` (finite, held on errors),
@@ -299,30 +258,11 @@ class CompensatorProcess:
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
                  sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), rate_hz: float = COMPENSATOR_RATE_HZ,
                  max_correction_m: float = MAX_CORRECTION_M):
-        import multiprocessing as mp
         if target not in COMPENSATION_TARGETS:
             raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
-        self._ctx = mp.get_context("spawn")
-        self._in = self._ctx.RawArray("d", 1 + _IN)
-        self._out = self._ctx.RawArray("d", 1 + _OUT)
-        self._stop = self._ctx.RawValue("b", 0)
-        self._args = (geometry or SubsegmentGeometry(), float(kappa), target, float(sigma_tau_n), tuple(components),
-                      float(rate_hz), float(max_correction_m))
-        self._proc = None
-        self._sin, self._sout = _SeqBlock(self._in), _SeqBlock(self._out)
-
-    def start(self) -> "CompensatorProcess":
-        self._proc = self._ctx.Process(target=_worker, args=(self._in, self._out, self._stop) + self._args,
-                                       name="compensator", daemon=True)
-        self._proc.start()
-        return self
-
-    def stop(self, timeout_s: float = 2.0) -> None:
-        self._stop.value = 1
-        if self._proc is not None:
-            self._proc.join(timeout_s)
-            if self._proc.is_alive():
-                self._proc.terminate()
+        super().__init__(_worker, "compensator", _IN, _OUT,
+                         (geometry or SubsegmentGeometry(), float(kappa), target, float(sigma_tau_n), tuple(components),
+                          float(rate_hz), float(max_correction_m)))
 
     def submit(self, q_cmd_m, q_applied_m, tau_measured_n) -> None:
         vals = [float(v) for v in (*q_cmd_m, *q_applied_m, *tau_measured_n)]

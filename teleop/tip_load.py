@@ -46,6 +46,8 @@ from cbr.params import SubsegmentGeometry
 from cbr.segment import rotation_bds_from_sps
 from cbr.subsegment import SubsegmentSolution
 
+from .shared import SpawnedWorker
+
 __all__ = ["TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
            "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of", "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
 
@@ -378,19 +380,10 @@ _SAMPLE = 19
 
 
 def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -> None:
-    import os
-
-    from .compensator import _SeqBlock
-    try:  # a child of a node must never compete with a real-time loop
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:  # every CPU: normal priority, so the real-time loop preempts it at once where they share one
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    except (AttributeError, OSError):
-        pass
+    from .shared import SeqBlock, worker_process_setup
+    worker_process_setup()
     truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed)
-    sin, sout = _SeqBlock(inputs), _SeqBlock(outputs)
+    sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     prev = [0.0] * _SAMPLE
     solves = errors = 0
     times: list[float] = []
@@ -422,40 +415,18 @@ def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -
             nxt = time.monotonic()
 
 
-class TruthProcess:
+class TruthProcess(SpawnedWorker):
     """:class:`TruthThread`'s work in a process of its own: a loaded solve holds the GIL for milliseconds,
     which in a thread slows the plant's 1 kHz loop down to a few hundred Hz.  Same interface
     (``set_q``, ``read``, ``latest_force_bds_n``, ``stats``, ``stop``); shared memory with a seqlock."""
 
     def __init__(self, geometry: SubsegmentGeometry, kappa: float, load: TipLoad, rate_hz: float = TRUTH_RATE_HZ,
                  seed: int = 0):
-        import multiprocessing as mp
-
-        from .compensator import _SeqBlock
         r = float(rate_hz)
         if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
             raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
-        self._ctx = mp.get_context("spawn")
-        self._in = self._ctx.RawArray("d", 1 + 3)
-        self._out = self._ctx.RawArray("d", 1 + 2 * _SAMPLE + 3)
-        self._stop = self._ctx.RawValue("b", 0)
-        self._args = (geometry, float(kappa), load, int(seed), r)
-        self._sin, self._sout = _SeqBlock(self._in), _SeqBlock(self._out)
-        self._proc = None
+        super().__init__(_truth_worker, "loaded-truth", 3, 2 * _SAMPLE + 3, (geometry, float(kappa), load, int(seed), r))
         self.rate_hz = r
-
-    def start(self) -> "TruthProcess":
-        self._proc = self._ctx.Process(target=_truth_worker, args=(self._in, self._out, self._stop) + self._args,
-                                       name="loaded-truth", daemon=True)
-        self._proc.start()
-        return self
-
-    def stop(self, timeout_s: float = 2.0) -> None:
-        self._stop.value = 1
-        if self._proc is not None:
-            self._proc.join(timeout_s)
-            if self._proc.is_alive():
-                self._proc.terminate()
 
     def set_q(self, q_m) -> None:
         self._sin.write([float(v) for v in q_m[:3]])
