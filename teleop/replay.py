@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
-from .clock import StopFlag
+from .clock import Histogram, StopFlag
 from .errors import ConfigError, TeleopError
 from .recorder import is_derived_topic
 from .recover import open_scanner, read_summary
@@ -208,23 +208,12 @@ def _replay_thread_setup(priority: int = REPLAY_PRIORITY) -> dict:
     return applied
 
 
-def _pcts_us(v: list[int]) -> dict:
-    if not v:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    s = sorted(v)
-
-    def at(p: float) -> float:
-        return s[min(len(s) - 1, int(round(p / 100 * (len(s) - 1))))] * 1e-3
-
-    return {"n": len(s), "p50": at(50), "p99": at(99), "max": s[-1] * 1e-3}
-
-
 def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks: list[Sink] | None = None,
                log: TextIO = sys.stderr) -> dict:
     """Replay ``path`` (see the module docstring) until its end (or ``stop``, or ``q``).
 
     Returns ``{path, published (per topic), messages, loops, late_over_1ms, timing_error_us {n, p50, p99,
-    max}, wall_s}``; the timing error is publish time minus deadline (us), over every message.
+    max}, wall_s}``; the timing error is publish time minus deadline (us, 1-us bins), over every message.
     """
     from .transport import Node, open_session
 
@@ -281,7 +270,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
         except (OSError, ValueError, termios.error):
             kb = None
     rt = _replay_thread_setup(REPLAY_PRIORITY)
-    errs: list[int] = []
+    errs = Histogram(100_000)  # 1-us bins: constant memory however long (or often looped) the replay
     n = loops = late = 0
     paused = quit_ = False
     t_wall0 = time.monotonic()
@@ -364,7 +353,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
             t_pub = mono()
             publish(topics[key], data)
             err = t_pub - deadline
-            errs.append(err)
+            errs.add_ns(max(0, err))
             if err > 1_000_000:
                 late += 1
             n += 1
@@ -394,7 +383,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                 close()
         node.close()
     return {"path": plan.path, "published": dict(node.published), "messages": n, "loops": loops,
-            "late_over_1ms": late, "timing_error_us": _pcts_us(errs), "wall_s": time.monotonic() - t_wall0,
+            "late_over_1ms": late, "timing_error_us": errs.summary(), "wall_s": time.monotonic() - t_wall0,
             "realtime": rt}
 
 
