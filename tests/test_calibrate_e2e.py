@@ -11,9 +11,10 @@ recording), over every plant state while following.  That is what a calibration 
 that: the actuators' lag behind the commands (a plant process stalled on a loaded machine lags by
 tens of ms) is left out by taking the q applied rather than the q commanded.  The session summary's
 ``tracking_rms`` compares the tip with the operator's target instead, so it also holds the
-controller's lag behind a moving target: ``angle_rad`` (full orientation) mostly the lag along the
-circle, ``bending_angle_rad`` the lag during the 1 s ramp-in; the latter is checked to improve by 3x
-(the factors are printed and in the README).
+controller's lag behind a moving target; since the slave's orientation weight was corrected (its
+orientation drifted ~1 deg into the base-roll / bend direction) the summary's ``bending_angle_rad``
+improves by 14x too (3.46 -> 0.24 deg): it is checked for the issue's 10x as well (the factors are
+printed and in the README).
 """
 
 import json
@@ -103,4 +104,4 @@ def test_uncalibrated_session_calibrate_and_calibrated_session(tmp_path):
     # loaded machine, its holds stay in it; its orientation and position errors are printed, not checked:
     # they are mostly that lag once calibrated)
     ta, tb = a["tracking_rms"], b["tracking_rms"]
-    assert ta["bending_angle_rad"] >= 3.0 * tb["bending_angle_rad"], (ta, tb)
+    assert ta["bending_angle_rad"] >= 10.0 * tb["bending_angle_rad"], (ta, tb)
