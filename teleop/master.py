@@ -202,7 +202,8 @@ class RecordingDevice(_SampledDevice):
         try:
             with p.open("rb") as fh:
                 for _, channel, message in make_reader(fh).iter_messages():
-                    if not channel.topic.endswith("/" + TOPIC_MASTER):
+                    # the raw stream only: derived channels (``/decoded/...``, ``/foxglove/...``) start with "/"
+                    if channel.topic.startswith("/") or not channel.topic.endswith("/" + TOPIC_MASTER):
                         continue
                     try:
                         s = msg.decode_master(message.data)

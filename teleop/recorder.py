@@ -90,7 +90,7 @@ def is_derived_topic(topic: str) -> bool:
 # (name, struct code, count, unit, meaning); pad bytes as ("", "x", n, "", "")
 _HEADER_FIELDS = (
     ("version", "B", 1, "", "schema version, 1"),
-    ("kind", "B", 1, "", "1 master, 2 command, 3 state, 4 tracker"),
+    ("kind", "B", 1, "", "1 master, 2 command, 3 state, 4 tracker, 6 load"),
     ("count", "H", 1, "", "number of trailing float64 values"),
     ("seq", "Q", 1, "", "per publisher and topic, from 0"),
     ("t_send_ns", "q", 1, "ns", "sender's CLOCK_MONOTONIC at encoding"),
@@ -126,6 +126,13 @@ _BODIES = {
         ("position_m", "d", 3, "m", "measured tip position, world frame"),
         ("quaternion", "d", 4, "", "measured tip orientation (w, x, y, z)"),
     ), None),
+    msg.MessageKind.LOAD: ("LoadSample", (
+        ("command_seq", "Q", 1, "", "seq of the command applied"),
+        ("tip_position_m", "d", 3, "m", "true (loaded) tip position, world frame"),
+        ("tip_quaternion", "d", 4, "", "true tip orientation (w, x, y, z)"),
+        ("reference_position_m", "d", 3, "m", "unloaded tip for the uncompensated command, world frame"),
+        ("reference_quaternion", "d", 4, "", "its orientation (w, x, y, z)"),
+    ), ("values", "N, m, N", "tau_measured_n[3K], q_of_tau_m[3K], force_true_bds_n[3]; count = 6K + 3")),
 }
 _TYPE_NAMES = {"B": "uint8", "H": "uint16", "I": "uint32", "Q": "uint64", "q": "int64", "d": "float64"}
 

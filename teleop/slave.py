@@ -612,6 +612,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
         body = _status_body(ctl, loop, invalid, node, final=True, comp=comp)
         node.publish(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(), body))
         time.sleep(0.05)  # let the final status leave before the session closes
+        body["published"] = dict(node.published)  # the returned counts include the final status itself
         return body
     finally:
         node.close()
