@@ -129,6 +129,31 @@ def _set_fifo(priority: int) -> str:
         return "other"
 
 
+def thread_scheduling() -> tuple:
+    """The calling thread's (policy, priority, CPU set), for :func:`restore_thread_scheduling`."""
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return None
+
+
+def restore_thread_scheduling(saved) -> None:
+    """Put back what :func:`thread_scheduling` saw.  A loop run in-process (a test, a library call) must not
+    leave the caller real-time and pinned: every process it starts afterwards would inherit SCHED_FIFO (seen:
+    a headless Chromium spinning at SCHED_FIFO on the loop CPU starved everything there)."""
+    if saved is None:
+        return
+    policy, prio, cpus = saved
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(prio))
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.sched_setaffinity(0, cpus)
+    except (AttributeError, OSError):
+        pass
+
+
 def loop_thread_setup(realtime: bool = True) -> dict:
     """For the thread that runs a 1 kHz loop, once its node is set up: freeze the objects made so far
     out of the garbage collector's way (collections then scan only the loop's own garbage: tens of us

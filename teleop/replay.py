@@ -215,6 +215,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     Returns ``{path, published (per topic), messages, loops, late_over_1ms, timing_error_us {n, p50, p99,
     max}, wall_s}``; the timing error is publish time minus deadline (us, 1-us bins), over every message.
     """
+    from .clock import restore_thread_scheduling, thread_scheduling
     from .transport import Node, open_session
 
     plan = plan_replay(path, o)
@@ -269,6 +270,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
             kb = _Keyboard()
         except (OSError, ValueError, termios.error):
             kb = None
+    saved_sched = thread_scheduling()
     rt = _replay_thread_setup(REPLAY_PRIORITY)
     errs = Histogram(100_000)  # 1-us bins: constant memory however long (or often looped) the replay
     n = loops = late = 0
@@ -365,6 +367,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                     sinks.remove(s)
                     print(f"teleop replay: a sink failed and was dropped: {type(exc).__name__}: {exc}", file=log)
     finally:
+        restore_thread_scheduling(saved_sched)
         if "gc_was" in locals() and gc_was:
             gc.enable()
         done.set()

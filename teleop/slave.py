@@ -74,7 +74,7 @@ from cbr.wholebody import WholeBodyRobot
 
 from . import DEFAULT_ROBOT_FILE
 from . import messages as msg
-from .clock import loop_thread_setup, Histogram, RateLoop, StopFlag
+from .clock import Histogram, RateLoop, StopFlag, loop_thread_setup, restore_thread_scheduling, thread_scheduling
 from .errors import DecodeError
 from .geometry import matmul3, matrix_from_quat, matvec3, quat_from_matrix, rotation_angle, rotvec_from_matrix, transpose3
 from .transport import (INBOX_CAPACITY, TOPIC_BASE_CMD, TOPIC_LOAD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE,
@@ -537,6 +537,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     node.subscribe(TOPIC_MASTER, on_master)
     states = node.inbox(TOPIC_STATE, INBOX_CAPACITY)
     loads = node.inbox(TOPIC_LOAD, 64) if comp is not None else None
+    saved_sched = thread_scheduling()
     rt = loop_thread_setup(realtime=True)
     loop = RateLoop(int(round(1e9 / opts.rate_hz)))
     seq = {"q": 0, "base": 0, "status": 0}
@@ -615,6 +616,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
         body["published"] = dict(node.published)  # the returned counts include the final status itself
         return body
     finally:
+        restore_thread_scheduling(saved_sched)
         node.close()
         if comp is not None:
             comp.stop()

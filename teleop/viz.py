@@ -1036,12 +1036,26 @@ def chromium_screenshot(url: str, png: str, size: tuple[int, int] = (800, 600), 
         cmd = [exe, *CHROMIUM_ARGS, f"--user-data-dir={prof}", f"--window-size={size[0]},{size[1]}",
                (f"--timeout={int(budget_ms)}" if live else f"--virtual-time-budget={int(budget_ms)}"),
                f"--screenshot={png}", url]
-        try:
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            raise ViewerError(f"chromium took more than {timeout_s:g} s for a screenshot of {url}") from None
+        # its own process group, output to a file: on a timeout the whole group is killed (Chromium's zygote
+        # and renderer children would otherwise keep a pipe open and a communicate() waiting forever)
+        with tempfile.TemporaryFile(mode="w+") as err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+            try:
+                rc = proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                rc = None
+            finally:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)  # leftovers too, after a normal exit
+                except ProcessLookupError:
+                    pass
+                proc.wait()
+            err.seek(0)
+            stderr = err.read()
+        if rc is None:
+            raise ViewerError(f"chromium took more than {timeout_s:g} s for a screenshot of {url}")
     if not os.path.exists(png):
-        raise ViewerError(f"chromium wrote no screenshot of {url} (status {r.returncode}): {r.stderr.strip()[-300:]}")
+        raise ViewerError(f"chromium wrote no screenshot of {url} (status {rc}): {stderr.strip()[-300:]}")
 
 
 # ====================================================================== the node

@@ -209,3 +209,15 @@ def test_sigint_during_startup_exits_cleanly(node):
     time.sleep(0.3)  # past the signal handlers (installed first), inside the heavy imports / model build
     dt, rc, out, err = stop_node(p, timeout=STARTUP_STOP_TIMEOUT_S)
     assert rc == 0 and "Traceback" not in err, (dt, rc, err[-600:])
+
+
+def test_an_in_process_replay_leaves_the_caller_unscheduled():
+    """run_replay makes its thread real-time on the loop CPU; afterwards the caller is as before (else every
+    process it starts later inherits SCHED_FIFO: a headless Chromium spinning there starved the machine)."""
+    from teleop.clock import StopFlag
+    from teleop.replay import ReplayOptions, run_replay
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
+    r = run_replay(make_config([], []), "recordings/sample_circle_xu_simaan.mcap",
+                   ReplayOptions(rate=50.0, wait_subscriber_s=0, progress=False, keyboard=False), StopFlag(install=False))
+    assert r["messages"] > 1000
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)) == before
