@@ -361,7 +361,7 @@ def test_viz_node_draws_what_zenoh_brings(tmp_path):
     try:
         assert f"viewer at http://127.0.0.1:{web}/static/" in p.stdout.readline()
         b = (math.radians(40) * 0.87, math.radians(40) * 0.5)
-        t_end = time.monotonic() + 6.0
+        t_end = time.monotonic() + 11.0  # the page needs seconds to load and draw (software WebGL) on a busy machine
         shot = None
         i = 0
         while time.monotonic() < t_end:
@@ -370,10 +370,10 @@ def test_viz_node_draws_what_zenoh_brings(tmp_path):
             if shot is None and i == 1500:  # 1.5 s of states, then the picture (Chromium runs beside)
                 shot = threading.Thread(target=chromium_screenshot,
                                         args=(f"http://127.0.0.1:{web}/static/", str(tmp_path / "live.png")),
-                                        kwargs={"live": True, "budget_ms": 3000})
+                                        kwargs={"live": True, "budget_ms": 7000})
                 shot.start()
             time.sleep(1e-3)
-        shot.join(60)
+        shot.join(90)
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=15)
     finally:
