@@ -314,9 +314,14 @@ def recording_metadata(desc, robot_file: str, session_params: dict[str, str] | N
     except OSError:
         toml_text = ""
     cal = {}
+    # the controller's calibration as used: an --uncalibrated session ran kappa = 1, theta_Lc = 0 whatever
+    # the description says (the description's values stay in description_toml)
+    uncal = str((session_params or {}).get("uncalibrated", "")).lower() in ("true", "1", "yes")
+    if uncal:
+        cal["controller"] = "uncalibrated (--uncalibrated: Eq. 36, kappa = 1, theta_Lc = 0)"
     for k, s in enumerate(desc.segments):
-        cal[f"segments[{k}].kappa"] = repr(s.calibration.kappa)
-        cal[f"segments[{k}].theta_lc_deg"] = repr(math.degrees(s.calibration.theta_lc_rad))
+        cal[f"segments[{k}].kappa"] = repr(1.0 if uncal else s.calibration.kappa)
+        cal[f"segments[{k}].theta_lc_deg"] = repr(0.0 if uncal else math.degrees(s.calibration.theta_lc_rad))
         cal[f"segments[{k}].plant_kappa"] = repr(s.plant_calibration.kappa)
         cal[f"segments[{k}].plant_theta_lc_deg"] = repr(math.degrees(s.plant_calibration.theta_lc_rad))
     return {

@@ -95,3 +95,15 @@ def test_summary_and_scan_agree(tmp_path):
     assert full["summary"] is True and scanned["summary"] is False
     for key in ("topics", "derived_topics", "messages", "derived_messages", "start_ns", "end_ns", "metadata"):
         assert full[key] == scanned[key], key
+
+
+def test_metadata_records_the_calibration_the_controller_used():
+    import cbr
+    from teleop.recorder import recording_metadata
+    robot = "robots/xu_simaan_7p5mm.toml"
+    desc = cbr.load_robot(robot)
+    cal = recording_metadata(desc, robot, {"uncalibrated": "True"})["calibration"]
+    assert float(cal["segments[0].kappa"]) == 1.0 and float(cal["segments[0].theta_lc_deg"]) == 0.0
+    assert "uncalibrated" in cal["controller"] and float(cal["segments[0].plant_kappa"]) == pytest.approx(1.169)
+    cal = recording_metadata(desc, robot, {"uncalibrated": "False"})["calibration"]
+    assert float(cal["segments[0].kappa"]) == pytest.approx(1.169) and "controller" not in cal
