@@ -52,7 +52,7 @@ from cbr.errors import CbrError, ParameterError
 from cbr.estimation import WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
 from cbr.params import SubsegmentGeometry
 
-from .shared import SeqBlock, SpawnedWorker, worker_process_setup
+from .shared import Pacer, SeqBlock, SpawnedWorker, worker_process_setup
 from .tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 
 __all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "offline_trial", "TrialResult", "circular_q",
@@ -215,7 +215,7 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     last = 0.0
     walls: list[float] = []
-    nxt = time.monotonic()
+    pacer = Pacer(rate_hz)
     while not stop.value:
         seq, vals = sin.read()
         if seq != last and seq > 0:
@@ -238,12 +238,7 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
                 o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
                 o[12], o[13] = comp_ms, wall_ms
                 sout.write(o)
-        nxt += 1.0 / rate_hz
-        d = nxt - time.monotonic()
-        if d > 0:
-            time.sleep(d)
-        else:
-            nxt = time.monotonic()
+        pacer.wait()
 
 
 class CompensatorProcess(SpawnedWorker):

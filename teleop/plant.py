@@ -85,6 +85,7 @@ import pinocchio as pin
 import cbr
 from cbr.circular import STANDARD_ANGULAR_POSITIONS_RAD
 from cbr.errors import ConvergenceError
+from cbr.estimation import DEFAULT_SIGMA_TAU_N
 from cbr.wholebody import WholeBodyRobot
 
 from . import DEFAULT_ROBOT_FILE
@@ -105,7 +106,7 @@ ACTUATOR_RATE_M_S = 0.020
 #: Tip load (issue 10): loaded solves per second (interpolated per tick), load-cell noise (N), the plant's
 #: load message every this many ticks (100 Hz), a spring surface's default stiffness, the largest force.
 TRUTH_RATE_HZ = 100.0
-LOAD_CELL_SIGMA_N = 0.01
+LOAD_CELL_SIGMA_N = DEFAULT_SIGMA_TAU_N
 LOAD_PERIOD_TICKS = 10
 CONTACT_STIFFNESS_N_M = 300.0
 MAX_TIP_FORCE_N = 5.0
@@ -318,6 +319,7 @@ class TruePlant:
         self.base_vmax = [float(v) for v in base.velocity_limit]
         self._R_mount = base.transform_attach_from_bds[:3, :3].tolist()
         self._p_mount = base.transform_attach_from_bds[:3, 3].tolist()
+        self._bds_key, self._bds = None, None
 
     def step(self, q_cmd, dt: float, base_cmd=None):
         """Apply the actuation command ``q_cmd`` (3K,) m and the base command ``base_cmd`` (nq,) (None: hold)
@@ -346,7 +348,15 @@ class TruePlant:
         return q, b, p, R
 
     def transform_world_from_bds(self):
-        """``(p (3,), R 3x3)`` of the BDS in the world at the applied base joints, plain lists."""
+        """``(p (3,), R 3x3)`` of the BDS in the world at the applied base joints, plain lists (Pinocchio's FK
+        only when the joints moved since the last call: a fixed or resting base costs nothing per tick)."""
+        key = tuple(self.q_base)
+        if key == self._bds_key:
+            return self._bds
+        self._bds_key, self._bds = key, self._transform_world_from_bds()
+        return self._bds
+
+    def _transform_world_from_bds(self):
         w = self.whole
         pin.forwardKinematics(w.model, w.data, np.asarray(self.q_base, dtype=float))
         oMf = pin.updateFramePlacement(w.model, w.data, w.base.attach_frame_id)
@@ -515,16 +525,12 @@ class _LoadedTip:
     One subsegment only (teleop.tip_load's model)."""
 
     def __init__(self, desc, plant: TruePlant, o: PlantOptions):
-        from .tip_load import ConstantForce, SpringContact, TruthProcess
-        if plant.K != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
-            raise ConfigError("a tip load (--tip-force-n, --contact-plane-mm) needs a robot of one segment of one "
-                              f"subsegment (the loaded model of teleop.tip_load); {desc.source} has {plant.K} segments")
+        from .tip_load import ConstantForce, SpringContact, TruthProcess, one_subsegment_geometry
+        g = one_subsegment_geometry(desc, "a tip load (--tip-force-n, --contact-plane-mm)", plant=True)
         if o.tip_force_n is not None:
             load = ConstantForce(o.tip_force_n)
         else:
             load = SpringContact(o.contact_plane[0], o.contact_plane[1], o.contact_stiffness_n_m)
-        s = desc.segments[0]
-        g = cbr.SubsegmentGeometry(s.geometry.subsegment_lengths_m[0], s.plant_pitch_radius_m, s.geometry.tubes)
         self.thread = TruthProcess(g, plant.kappas[0], load, o.truth_rate_hz, o.seed).start()
         self.plant = plant
         self.reading = None

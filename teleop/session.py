@@ -76,26 +76,23 @@ def _tilt(R, z_bds) -> float:
 
 
 class _BdsAxis:
-    """The BDS's z axis in the world at the plant's applied base joints (a fixed base: constant)."""
+    """The BDS's z axis in the world at the plant's applied base joints (recomputed only when they move)."""
 
     def __init__(self, desc):
         from cbr.wholebody import WholeBodyRobot
         self.whole = WholeBodyRobot.from_description(desc, geometry=False)
-        self._fixed = self.whole.nq_base == 0
-        self._z = self._compute(np.zeros(self.whole.nq_base)) if self._fixed else None
-
-    def _compute(self, q_base) -> tuple[float, float, float]:
-        T = self.whole.forward_kinematics(q_base, np.zeros((self.whole.n_segments, 2))).transform_world_from_bds
-        return tuple(T[:3, 2].tolist())
+        self._key, self._z = None, None
 
     def z(self, base_q) -> tuple[float, float, float]:
-        if self._fixed:
-            return self._z
-        import pinocchio as pin
-        w = self.whole
-        pin.forwardKinematics(w.model, w.data, np.asarray(base_q, dtype=float))
-        R = pin.updateFramePlacement(w.model, w.data, w.base.attach_frame_id).rotation @ w.base.transform_attach_from_bds[:3, :3]
-        return tuple(R[:, 2].tolist())
+        key = tuple(base_q)
+        if key != self._key:
+            import pinocchio as pin
+            w = self.whole
+            pin.forwardKinematics(w.model, w.data, np.asarray(key, dtype=float))
+            R = pin.updateFramePlacement(w.model, w.data, w.base.attach_frame_id).rotation @ \
+                w.base.transform_attach_from_bds[:3, :3]
+            self._key, self._z = key, tuple(R[:, 2].tolist())
+        return self._z
 
 
 class Monitor:

@@ -5,8 +5,9 @@ through shared memory (:class:`SeqBlock`, a seqlock: no lock on the loop's side)
 from __future__ import annotations
 
 import os
+import time
 
-__all__ = ["SeqBlock", "SpawnedWorker", "worker_process_setup"]
+__all__ = ["SeqBlock", "SpawnedWorker", "Pacer", "worker_process_setup"]
 
 
 def worker_process_setup() -> None:
@@ -84,3 +85,20 @@ class SpawnedWorker:
             self._proc.join(timeout_s)
             if self._proc.is_alive():
                 self._proc.terminate()
+
+
+class Pacer:
+    """A worker's period: :meth:`wait` sleeps to the next absolute deadline ``rate_hz`` after the last one; an
+    overrun re-bases the schedule (no burst of catch-up steps)."""
+
+    def __init__(self, rate_hz: float):
+        self.period_s = 1.0 / rate_hz
+        self._next = time.monotonic()
+
+    def wait(self) -> None:
+        self._next += self.period_s
+        d = self._next - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        else:
+            self._next = time.monotonic()

@@ -69,6 +69,7 @@ from enum import IntEnum
 import numpy as np
 
 import cbr
+from cbr.estimation import DEFAULT_SIGMA_TAU_N
 from cbr.ik import LIMIT_MARGIN, DifferentialIK
 from cbr.wholebody import WholeBodyRobot
 
@@ -165,7 +166,7 @@ class SlaveOptions:
     base_weight: float = BASE_WEIGHT
     lock_base: bool = False
     compensate: str | None = None  # None | "orientation" | "position" (issue 10)
-    load_cell_sigma_n: float = 0.01
+    load_cell_sigma_n: float = DEFAULT_SIGMA_TAU_N
     registration_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     phase_lock: bool = True
     master_hold: bool = True
@@ -626,13 +627,9 @@ def _start_compensator(desc, opts: SlaveOptions):
     """Online wrench estimation + shape restoration (:class:`teleop.compensator.CompensatorProcess`, 100 Hz in
     a process of its own: it would share the GIL with the loop in a thread).  One segment of one subsegment."""
     from .compensator import CompensatorProcess
-    from .errors import ConfigError
-    if len(desc.segments) != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
-        raise ConfigError(f"--compensate needs a robot of one segment of one subsegment; {desc.source} has "
-                          f"{len(desc.segments)} segments")
-    s = desc.segments[0]
-    g = cbr.SubsegmentGeometry(s.geometry.subsegment_lengths_m[0], s.geometry.pitch_radius_m, s.geometry.tubes)
-    cp = CompensatorProcess(g, s.calibration.kappa, opts.compensate, max(opts.load_cell_sigma_n, 1e-4))
+    from .tip_load import one_subsegment_geometry
+    g = one_subsegment_geometry(desc, "--compensate", plant=False)
+    cp = CompensatorProcess(g, desc.segments[0].calibration.kappa, opts.compensate, max(opts.load_cell_sigma_n, 1e-4))
     return cp.start()
 
 
@@ -697,7 +694,8 @@ def add_slave_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compensate", choices=("orientation", "position"), default=None,
                    help="estimate the tip load from the plant's actuation forces and restore the tip's orientation "
                         "or position online (100 Hz, one-segment robots)")
-    p.add_argument("--load-cell-sigma-n", type=float, default=0.01, help="the estimator's actuation-force noise, N")
+    p.add_argument("--load-cell-sigma-n", type=float, default=DEFAULT_SIGMA_TAU_N,
+                   help="the estimator's actuation-force noise, N")
 
 
 def options_from_args(a: argparse.Namespace) -> SlaveOptions:

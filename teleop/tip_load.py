@@ -48,13 +48,26 @@ from cbr.subsegment import SubsegmentSolution
 
 from .shared import SpawnedWorker
 
-__all__ = ["TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
+__all__ = ["one_subsegment_geometry", "TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
            "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of", "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
 
 TRUTH_RATE_HZ = 100.0
 DEFAULT_TAU_SIGMA_N = 0.01
 _FIXED_POINT_TOL_N = 1e-7
 _FIXED_POINT_ITER = 50
+
+
+def one_subsegment_geometry(desc, what: str, plant: bool) -> SubsegmentGeometry:
+    """The only subsegment of a one-segment robot description, as the loaded model here needs (the plant's
+    pitch radius when ``plant``, else the controller's); ``ConfigError`` naming ``what`` needs it otherwise."""
+    from .errors import ConfigError
+    if len(desc.segments) != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
+        raise ConfigError(f"{what} needs a robot of one segment of one subsegment (the loaded model of "
+                          f"teleop.tip_load); {desc.source} has {len(desc.segments)} segments")
+    s = desc.segments[0]
+    g = s.geometry
+    return SubsegmentGeometry(g.subsegment_lengths_m[0], s.plant_pitch_radius_m if plant else g.pitch_radius_m,
+                              g.tubes)
 
 
 class TipLoad:
@@ -380,14 +393,14 @@ _SAMPLE = 19
 
 
 def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -> None:
-    from .shared import SeqBlock, worker_process_setup
+    from .shared import Pacer, SeqBlock, worker_process_setup
     worker_process_setup()
     truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed)
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     prev = [0.0] * _SAMPLE
     solves = errors = 0
     times: list[float] = []
-    nxt = time.monotonic()
+    pacer = Pacer(rate_hz)
     while not stop.value:
         seq, q = sin.read()
         if seq > 0:
@@ -407,12 +420,7 @@ def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -
                 _, o = sout.read()
                 o[2 * _SAMPLE + 1] = float(errors)
                 sout.write(o)
-        nxt += 1.0 / rate_hz
-        d = nxt - time.monotonic()
-        if d > 0:
-            time.sleep(d)
-        else:
-            nxt = time.monotonic()
+        pacer.wait()
 
 
 class TruthProcess(SpawnedWorker):

@@ -7,6 +7,7 @@ import math
 import struct
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +22,8 @@ EXAMPLES_PER_TYPE = 14_000
 FUZZ = settings(max_examples=EXAMPLES_PER_TYPE, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 REASONS = {"size", "version", "kind", "non_finite", "range", "quaternion", "json"}
+#: Every binary message type must see each of these reasons among its rejections.
+BINARY_REASONS = {"size", "version", "kind", "non_finite", "range", "quaternion"}
 Q = (1.0, 0.0, 0.0, 0.0)
 NASTY = [math.nan, -math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, 0.0, -0.0, 11.0, 1e10]
 
@@ -32,12 +35,14 @@ def _valid_payloads():
         "state": m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q, (0.01, 0.0, 0.05, 0.1)),
         "tracker": m.encode_tracker(1, 2, 3, (0, 0, 0.03), Q),
         "status": m.encode_status(4, 5, "following", {"counters": {"a": 1}, "q_m": [0.0, 1e-3]}),
+        "load": m.encode_load(1, 2, 3, (0, 0, 0.03), Q, (0, 0.001, 0.03), Q, (1.0, -0.5, -0.5), (1e-3, -5e-4, -5e-4),
+                              (0.5, 0.0, 0.0)),
     }
 
 
 VALID = _valid_payloads()
 DECODERS = {"master": m.decode_master, "command": m.decode_command, "state": m.decode_state,
-            "tracker": m.decode_tracker, "status": m.decode_status}
+            "tracker": m.decode_tracker, "status": m.decode_status, "load": m.decode_load}
 
 
 @st.composite
@@ -149,25 +154,14 @@ def test_fuzz_master_never_reaches_a_command():
 
     t = _fuzz("master", on_accept)
     _assert_counted(t)
-    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
+    assert BINARY_REASONS <= set(t.counter.by_reason)
 
 
-def test_fuzz_command():
-    t = _fuzz("command")
+@pytest.mark.parametrize("kind", ["command", "state", "tracker", "load"])
+def test_fuzz_binary(kind):
+    t = _fuzz(kind)
     _assert_counted(t)
-    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
-
-
-def test_fuzz_state():
-    t = _fuzz("state")
-    _assert_counted(t)
-    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
-
-
-def test_fuzz_tracker():
-    t = _fuzz("tracker")
-    _assert_counted(t)
-    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
+    assert BINARY_REASONS <= set(t.counter.by_reason)
 
 
 def test_fuzz_status():
@@ -175,11 +169,3 @@ def test_fuzz_status():
     _assert_counted(t)
     assert {"json", "size"} <= set(t.counter.by_reason)
 
-
-def test_fuzz_load():
-    VALID["load"] = m.encode_load(1, 2, 3, (0, 0, 0.03), Q, (0, 0.001, 0.03), Q, (1.0, -0.5, -0.5), (1e-3, -5e-4, -5e-4),
-                                  (0.5, 0.0, 0.0))
-    DECODERS["load"] = m.decode_load
-    t = _fuzz("load")
-    _assert_counted(t)
-    assert {"size", "version", "kind", "non_finite", "range", "quaternion"} <= set(t.counter.by_reason)
