@@ -58,10 +58,17 @@ def bench(name: str, urdf: Path, frame: str, q_base: np.ndarray, repeats: int) -
     target = T.copy()
     target[:3, 3] += (2e-5, -1e-5, 1e-5)
     t_ik = median_us(lambda: ik.step(q_base, b, target), repeats)
+    ik.fast_path = False
+    t_general = median_us(lambda: ik.step(q_base, b, target), repeats)
+    ik.fast_path = True
     # a far target: the velocity limits scale the step
     far = T.copy()
     far[:3, 3] += (0.05, 0.02, -0.03)
     t_far = median_us(lambda: ik.step(q_base, b, far), repeats)
+    # the 1 kHz slave's case: the kinematics of the step's start computed after the previous command
+    ik.prefetch(q_base, b)
+    t_pre = median_us(lambda: ik.step(q_base, b, target), repeats)
+    t_prefetch = median_us(lambda: ik.prefetch(q_base, b), repeats)
     # at a base joint limit with the target beyond it: the active-set QP runs
     q_lim = q_base.copy()
     i = int(np.argmax(np.isfinite(robot.base.upper_position_limit_v)))
@@ -75,6 +82,8 @@ def bench(name: str, urdf: Path, frame: str, q_base: np.ndarray, repeats: int) -
     print(f"{name} ({robot.nv_base}-DoF base, {robot.n_segments} segments, nv = {robot.nv}):")
     print(f"  FK + Jacobian           median {t_fk:7.1f} us   ratio to {FK_BUDGET_US:.0f} us budget {t_fk / FK_BUDGET_US:.2f}")
     print(f"  IK step (near target)   median {t_ik:7.1f} us   ratio to {IK_BUDGET_US:.0f} us budget {t_ik / IK_BUDGET_US:.2f}")
+    print(f"    general path forced   median {t_general:7.1f} us   fast path speed-up {t_general / t_ik:.2f}x")
+    print(f"    after prefetch        median {t_pre:7.1f} us   (prefetch itself {t_prefetch:.1f} us)")
     print(f"  IK step (far, v-limit)  median {t_far:7.1f} us   ratio {t_far / IK_BUDGET_US:.2f}")
     print(f"  IK step (QP at limit)   median {t_qp:7.1f} us   ratio {t_qp / IK_BUDGET_US:.2f}  limited {st.limited}")
 

@@ -37,7 +37,8 @@ def _pct(a, p):
 
 
 def bench_compute(robot_file: str, n: int = 5000) -> dict:
-    """Controller tick + command encoding, in-process (no transport), per tick (us)."""
+    """Controller tick + command encoding (the command path), and that + the next tick's prefetch (the
+    work), in-process (no transport), per tick (us)."""
     _, robot = build_controller_robot(robot_file, False)
     ctl = SlaveController(robot, SlaveOptions())
     dev = ScriptedDevice(robot, "circle")
@@ -45,14 +46,19 @@ def bench_compute(robot_file: str, n: int = 5000) -> dict:
     for i in range(n):
         d = dev.read(i * 1e-3)
         samples.append(msg.MasterSample(i, 0, 0, d.position_m, d.quaternion, True, False))
-    dts = []
+    dts, work = [], []
     for i, s in enumerate(samples):
         t0 = time.perf_counter_ns()
         out = ctl.tick(i * MS, s, i * MS)
         msg.encode_command(i, 0, s.seq, 0, int(out.state), out.flags, out.target_p, out.target_quat, out.q_m)
-        dts.append((time.perf_counter_ns() - t0) / 1e3)
-    dts = dts[100:]
-    return {"p50_us": _pct(dts, 50), "p99_us": _pct(dts, 99), "max_us": max(dts)}
+        t1 = time.perf_counter_ns()
+        ctl.prefetch()
+        dts.append((t1 - t0) / 1e3)
+        work.append((time.perf_counter_ns() - t0) / 1e3)
+    dts, work = dts[100:], work[100:]
+    return {"p50_us": _pct(dts, 50), "p99_us": _pct(dts, 99), "max_us": max(dts),
+            "work_p50_us": _pct(work, 50), "work_p99_us": _pct(work, 99),
+            "fast_fraction": ctl.ik.fast_steps / n}
 
 
 def bench_plant(robot_file: str, n: int = 5000) -> dict:
@@ -161,14 +167,21 @@ def main() -> None:
     rt = lp.get("realtime") or {}
     mach = s["machine"]
     rows = [
-        ("slave compute per tick, in-process (p50 / p99)", f"{c['p50_us']:.0f} / {c['p99_us']:.0f} us", "<= 300 us"),
+        ("slave tick to command, in-process (p50 / p99)", f"{c['p50_us']:.0f} / {c['p99_us']:.0f} us", ""),
+        ("  with the next tick's prefetch (p50 / p99)", f"{c['work_p50_us']:.0f} / {c['work_p99_us']:.0f} us",
+         f"IK fast path {100 * c['fast_fraction']:.1f} % of ticks"),
         ("slave compute per tick, in session (p50 / p99)",
          f"{s['compute_us']['p50']:.0f} / {s['compute_us']['p99']:.0f} us", "<= 300 us"),
+        ("  all work per tick, bookkeeping incl. (p50 / p99)",
+         f"{(s.get('work_us') or {}).get('p50', float('nan')):.0f} / "
+         f"{(s.get('work_us') or {}).get('p99', float('nan')):.0f} us", "(commands out, then states, status, prefetch)"),
         ("plant step (p50 / p99)", f"{p['step_p50_us']:.1f} / {p['step_p99_us']:.1f} us", "< 1000 us"),
         ("plant exact table", f"{p['table_s']:.2f} s" + (" (cache)" if p["table_from_cache"] else " (built)"), ""),
         ("one exact solve", ", ".join(f"{v:.1f}" for v in p["exact_solve_ms"]) + " ms", "(why the table)"),
         (f"slave loop rate ({a.seconds:g} s session)", f"{s['loop_rate_hz']:.2f} Hz", "1000 Hz"),
         ("|period error| p50 / p99 / max", f"{pe['p50']:.0f} / {pe['p99']:.0f} / {pe['max']:.0f} us", "p99 <= 100 us"),
+        ("  wake-up lateness p50 / p99 / max (before holds)", " / ".join(
+            f"{(s.get('wake_lateness_us') or {}).get(k, float('nan')):.0f}" for k in ("p50", "p99", "max")) + " us", ""),
         ("periods over 2 ms", f"{100 * s['periods_over_2ms_fraction']:.3f} %", "<= 0.01 %"),
         ("master-to-command latency p50 / p99", f"{la['p50']:.0f} / {la['p99']:.0f} us", "300 / 1000 us"),
         ("  of which transport / wait for tick / tick (p50)",

@@ -44,6 +44,18 @@ moves a bending component by at most ``(rate dt)^2 / theta_max``; the
 bending-rate box is tightened by that much (0.15 % at 1 kHz, 2 rad/s,
 75 deg) so the rate limit holds after the projection too.
 
+Fast path: with a circular continuum and a Euclidean base (every base joint
+bounded and 1-DoF), a step from a configuration where no limit is within
+reach of one step (every base joint more than its ``velocity * dt`` from its
+limits, every stroke more than its reach ``|C| * rate * dt``, every bend more
+than ``sqrt(2) rate dt`` inside) is the scaled damped least squares alone:
+:meth:`DifferentialIK.step` then computes it with few array operations and
+the kinematics composed in plain floats (equal to the general path to
+rounding, tested; ``python bench/bench_base.py`` gives the times), and can
+reuse the kinematics
+:meth:`DifferentialIK.prefetch` computed for that configuration.
+``fast_path = False`` forces the general path; ``fast_steps`` counts.
+
 Singularities: ``manipulability`` is the smallest singular value
 ``sigma_min`` of the weighted task Jacobian.  Below
 ``singular_value_threshold`` the damping grows smoothly,
@@ -219,6 +231,24 @@ class DifferentialIK:
         self._all_bounded = bool(base.euclidean and np.array_equal(self._qidx, np.arange(nvb)))
         self._dx = np.empty(6)
         self._jt = np.empty((6, self.nv))
+        #: Take :meth:`_step_fast` when it applies (results equal to the general path; False forces the latter).
+        self.fast_path = True
+        #: Steps taken by the fast path (the rest went the general way).
+        self.fast_steps = 0
+        self._prefetched = None  # (q_base list, b list, (p, R, J)) from prefetch()
+        self._inv_vmax_dt = (1.0 / self._vmax_dt).tolist()
+        self._neg_vmax_dt = -self._vmax_dt
+        self._fast_ok = bool(self._circular and self._all_bounded)
+        if self._fast_ok:
+            vb_dt = self._vmax_dt[:nvb]
+            # a step cannot reach a limit when (plain floats) lo + vmax dt < q < hi - vmax dt for every base
+            # joint, -(pull - margin) + reach < C b < (push - margin) - reach for every stroke, and
+            # |b_k| < theta_max - margin - sqrt(2) rate dt for every bend
+            self._fast_q = list(zip((self._lo_b + vb_dt).tolist(), (self._hi_b - vb_dt).tolist()))
+            self._fast_C = [(row, -dn, up) for row, dn, up in zip(
+                self._C.tolist(), (self._pull_in - self._reach).tolist(), (self._push_in - self._reach).tolist())]
+            self._fast_th = (self._theta_max_in - self._step_b).tolist()
+            self._fast_lim = {"joint": False, "actuation": False, "bending": False, "velocity": False}
 
     # ------------------------------------------------------------------ limits
 
@@ -306,6 +336,10 @@ class DifferentialIK:
         bf = np.asarray(b, dtype=float).reshape(-1)
         if q.shape != (robot.nq_base,) or bf.shape != (2 * self.n_segments,):
             raise ParameterError("configuration", (q_base, b), f"q_base ({robot.nq_base},) and b ({self.n_segments}, 2)")
+        if self._fast_ok and self.fast_path and target_twist_world is None and step_scale == 1.0:
+            out = self._step_fast(q, bf, target_pose_world)
+            if out is not None:
+                return out
         # the start must be feasible (then y = 0 is a feasible step)
         qb = q if self._all_bounded else q[self._bounded_q]
         pos_lo = self._lo_b - qb  # room to the base position limits, (n_bounded,) <= 0 <= pos_hi
@@ -344,24 +378,16 @@ class DifferentialIK:
         err_w = math.hypot(rw[0] * err_p, rw[3] * err_o)
         Jw = Jt * self._wmat  # S J W^(-1/2), (6, nv)
         ew = rw * dx
-        # damped least squares from the eigen-decomposition of Jw Jw^T = Q diag(sigma^2) Q^T (6, 6)
-        w2, Qm, info = _dsyev(Jw @ Jw.T)
-        smin = math.sqrt(max(float(w2[0]), 0.0)) if self.nv >= 6 else 0.0
-        lam2 = self._lam0_2
-        near = smin < self.singular_value_threshold
-        if near:
-            r = smin / self.singular_value_threshold
-            lam2 += (1.0 - r * r) * self._lam_max_2
-        y = Jw.T @ (Qm @ ((Qm.T @ ew) / (np.maximum(w2, 0.0) + lam2)))
+        y, smin, near, lam2 = self._dls(Jw, ew)
         d = y * winv  # displacement over the step (tangent space, m or rad)
 
         # velocity limits: uniform scaling keeps the direction
         vmax_dt = self._vmax_dt
-        ratio = float(np.abs(d / vmax_dt).max())
+        ratio = max(abs(x) * r for x, r in zip(d.tolist(), self._inv_vmax_dt))
         lim_vel = ratio > 1.0
         if lim_vel:
             d *= 1.0 / ratio
-            np.clip(d, -vmax_dt, vmax_dt, out=d)  # rounding only
+            np.minimum(np.maximum(d, self._neg_vmax_dt, out=d), vmax_dt, out=d)  # rounding only
         # general rows on the continuum part: stroke and (linearised) bending, only those reachable in a step
         reach = self._reach if self._circular else np.abs(Jq) @ vmax_dt[nvb:]
         rows, rhs, kinds = [], [], []
@@ -425,6 +451,94 @@ class DifferentialIK:
                       err_p, err_o, smin,
                       {"joint": lim_joint, "actuation": lim_act, "bending": lim_bend, "velocity": lim_vel},
                       bool(near), err_w)
+
+    def _dls(self, Jw: np.ndarray, ew: np.ndarray) -> tuple[np.ndarray, float, bool, float]:
+        """Damped least squares ``y = Jw^T (Jw Jw^T + lambda^2 I)^(-1) ew`` from the eigen-decomposition
+        ``Jw Jw^T = Q diag(sigma^2) Q^T`` (6, 6), with the damping of the module docstring; returns
+        ``(y (nv,), sigma_min m, near_singular, lambda^2)``."""
+        w2, Qm, info = _dsyev(Jw @ Jw.T)
+        smin = math.sqrt(max(float(w2[0]), 0.0)) if self.nv >= 6 else 0.0
+        lam2 = self._lam0_2
+        near = smin < self.singular_value_threshold
+        if near:
+            r = smin / self.singular_value_threshold
+            lam2 += (1.0 - r * r) * self._lam_max_2
+        return Jw.T @ (Qm @ ((Qm.T @ ew) / (np.maximum(w2, 0.0) + lam2))), smin, near, lam2
+
+    def prefetch(self, q_base: np.ndarray, b: np.ndarray) -> None:
+        """Compute the tip pose and Jacobian at ``(q_base (nq,), b (K, 2))`` now, for the next :meth:`step`
+        from exactly that configuration (a real-time loop calls it after sending its command, so that the
+        step that follows the next input skips the kinematics).  A step from any other configuration
+        ignores it; only the fast path uses it (circular continuum, Euclidean base)."""
+        if not self._fast_ok:
+            return
+        q = np.asarray(q_base, dtype=float)
+        bl = np.asarray(b, dtype=float).reshape(-1).tolist()
+        if q.shape != (self.robot.nq_base,) or len(bl) != 2 * self.n_segments:
+            raise ParameterError("configuration", (q_base, b), f"q_base ({self.robot.nq_base},) and b ({self.n_segments}, 2)")
+        kin = self.robot.tip_pose_and_jacobian_lists(q, [(bl[2 * k], bl[2 * k + 1]) for k in range(self.n_segments)])
+        self._prefetched = (q.tolist(), bl, kin)
+
+    def _step_fast(self, q: np.ndarray, bf: np.ndarray, target_pose_world) -> IKStep | None:
+        """:meth:`step` toward a pose when no limit is within reach of one step (circular continuum,
+        Euclidean base): the damped least squares scaled to the velocity limits is then the whole answer
+        (no QP, no exact check), computed with as few array operations as possible (the 1 kHz slave
+        runs one per tick).  Returns None when a limit is within reach: the general path decides.
+        The results equal the general path's to rounding (tested)."""
+        ql = q.tolist()
+        for x, (lo, hi) in zip(ql, self._fast_q):
+            if not lo < x < hi:
+                return None
+        bl = bf.tolist()
+        for row, lo, hi in self._fast_C:
+            s = 0.0
+            for c, x in zip(row, bl):
+                s += c * x
+            if not lo < s < hi:
+                return None
+        for k, tmax in enumerate(self._fast_th):
+            if not math.hypot(bl[2 * k], bl[2 * k + 1]) < tmax:
+                return None
+        Td = np.asarray(target_pose_world, dtype=float)
+        if Td.shape != (4, 4):
+            raise ParameterError("target_pose_world", target_pose_world, "a (4, 4) homogeneous transform (m)")
+        pre = self._prefetched
+        if pre is not None and pre[0] == ql and pre[1] == bl:
+            p, R, J = pre[2]
+        else:
+            p, R, J = self.robot.tip_pose_and_jacobian_lists(q, [(bl[2 * k], bl[2 * k + 1]) for k in range(self.n_segments)])
+        (d00, d01, d02, tx), (d10, d11, d12, ty), (d20, d21, d22, tz), _ = Td.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        E = np.array((  # R_target R_tip^T
+            (d00 * r00 + d01 * r01 + d02 * r02, d00 * r10 + d01 * r11 + d02 * r12, d00 * r20 + d01 * r21 + d02 * r22),
+            (d10 * r00 + d11 * r01 + d12 * r02, d10 * r10 + d11 * r11 + d12 * r12, d10 * r20 + d11 * r21 + d12 * r22),
+            (d20 * r00 + d21 * r01 + d22 * r02, d20 * r10 + d21 * r11 + d22 * r12, d20 * r20 + d21 * r21 + d22 * r22)))
+        ex, ey, ez = tx - p[0], ty - p[1], tz - p[2]
+        e_o = pin.log3(E)
+        ox, oy, oz = e_o.tolist()
+        Jw = J * self._wmat  # S J_task W^(-1/2): the orientation rows share one weight, so Jlog3 applies after
+        Jw[3:] = pin.Jlog3(E) @ Jw[3:]
+        err_p, err_o = math.sqrt(ex * ex + ey * ey + ez * ez), math.sqrt(ox * ox + oy * oy + oz * oz)
+        g = self.gain
+        rw = self._row_w
+        nvb = self.nv_base
+        wp, wo = rw[0] * g, rw[3] * g
+        ew = np.array((wp * ex, wp * ey, wp * ez, wo * ox, wo * oy, wo * oz))
+        y, smin, near, _ = self._dls(Jw, ew)
+        d = y * self._winv
+        ratio = max(abs(x) * r for x, r in zip(d.tolist(), self._inv_vmax_dt))
+        lim_vel = ratio > 1.0
+        if lim_vel:
+            d *= 1.0 / ratio
+            np.minimum(np.maximum(d, self._neg_vmax_dt, out=d), self._vmax_dt, out=d)  # rounding only
+        self.fast_steps += 1
+        q_new = q + d[:nvb]
+        b_new = bf + d[nvb:]
+        inv_dt = 1.0 / self.dt
+        lim = dict(self._fast_lim)
+        lim["velocity"] = lim_vel
+        return IKStep(q_new, b_new.reshape(-1, 2), d[:nvb] * inv_dt, (b_new - bf).reshape(-1, 2) * inv_dt,
+                      err_p, err_o, smin, lim, bool(near), math.hypot(rw[0] * err_p, rw[3] * err_o))
 
     def _constrained(self, Jw, ew, lam2, pos_lo, pos_hi, rows, rhs, kinds):
         """The QP of the module docstring with every bound; returns the limit flags and the displacement d."""

@@ -195,14 +195,18 @@ class MultiSegmentRobot:
         """(6, 2K) spatial Jacobian (see the module docstring)."""
         return self.kinematics(config).jacobian
 
-    def tip_pose_and_jacobian_fast(self, config):
+    def tip_pose_and_jacobian_fast(self, config, R0=None, p0=None):
         """Circular robots only, plain floats: ``(p, R, J)`` with p 3-tuple (m), R 3 row tuples,
-        J 6 row lists of 2K entries (same convention as :meth:`jacobian`)."""
+        J 6 row lists of 2K entries (same convention as :meth:`jacobian`).
+
+        ``R0`` (3 rows of 3) and ``p0`` (3,) (m), the pose of the robot frame in another frame F
+        (default: identity), give ``p``, ``R`` and ``J`` in F instead (the tip pose F <- tip and the
+        Jacobian's rows on F's axes)."""
         if not self._all_circular:
             raise ParameterError("model", "exact", "circular segments for the fast path")
-        # chain: Rw, pw = base of the current segment in the robot frame
-        Rw = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-        pw = (0.0, 0.0, 0.0)
+        # chain: Rw, pw = base of the current segment in the robot frame (or in F)
+        Rw = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)) if R0 is None else R0
+        pw = (0.0, 0.0, 0.0) if p0 is None else p0
         cols = []  # per segment: (v0, v1, w0, w1, p_end) in robot frame
         if isinstance(config, np.ndarray):
             config = config.reshape(-1, 2).tolist()  # plain floats: numpy scalars are slow here

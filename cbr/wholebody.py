@@ -195,6 +195,30 @@ class WholeBodyRobot:
         np.matmul(Rb, Jc[3:], out=J[3:, nvb:])
         return T, J
 
+    def tip_pose_and_jacobian_lists(self, q_base: np.ndarray, b_pairs) -> tuple[list, list, np.ndarray]:
+        """Circular continuum only: ``(p (3,) m, R (3 rows of 3), J (6, nv))`` of the tip in the world,
+        p and R as plain floats, J a new array (same as :meth:`tip_pose_and_jacobian`).  ``q_base``
+        (nq,) array, ``b_pairs`` K pairs of floats (rad).  For the 1 kHz controller: the chain is
+        composed in plain floats (small-array calls cost ~1 us each)."""
+        m, d, fid = self.model, self.data, self.base.attach_frame_id
+        Jl = pin.computeFrameJacobian(m, d, q_base, fid, _LWA).tolist()
+        oMf = d.oMf[fid]
+        pa = oMf.translation.tolist()
+        if self._mount_identity:
+            Rb, pb = oMf.rotation.tolist(), pa
+        else:
+            H = oMf.homogeneous @ self.base.transform_attach_from_bds
+            Rb, pb = H[:3, :3].tolist(), H[:3, 3].tolist()
+        p, R, Jc = self.continuum.tip_pose_and_jacobian_fast(b_pairs, Rb, pb)
+        rx, ry, rz = p[0] - pa[0], p[1] - pa[1], p[2] - pa[2]
+        vx, vy, vz, wx, wy, wz = Jl
+        J = np.array((
+            [a - (ry * c - rz * bb) for a, bb, c in zip(vx, wy, wz)] + Jc[0],
+            [a - (rz * c - rx * bb) for a, c, bb in zip(vy, wx, wz)] + Jc[1],
+            [a - (rx * c - ry * bb) for a, bb, c in zip(vz, wx, wy)] + Jc[2],
+            wx + Jc[3], wy + Jc[4], wz + Jc[5]))
+        return p, R, J
+
     def backbone_curves_world(self, q_base, b, points_per_segment: int = 41) -> list[list[np.ndarray]]:
         """:meth:`cbr.multisegment.MultiSegmentRobot.backbone_curves` in the world frame (m)."""
         q, bb = self._q_base(q_base), self._b(b)

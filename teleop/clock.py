@@ -221,6 +221,8 @@ class RateLoop:
         self.rebases = 0
         self.period_error = Histogram()
         self.compute = Histogram()
+        self.work = Histogram()
+        self.lateness = Histogram()  # wake-up lateness past the deadline (before any hold)
         self.first_tick_ns = 0
         self.late_ns = 0
         self.held_ns = 0
@@ -228,13 +230,16 @@ class RateLoop:
         #: Optional ``() -> dict`` merged into :meth:`stats` (a node's own timing figures).
         self.extra_stats = None
 
-    def wait(self, hold=None) -> int:
+    def wait(self, hold=None, poll=None) -> int:
         """Block until the next deadline; return the tick's start time (ns).
 
         ``hold(deadline_ns, now_ns) -> bool`` (optional) is polled once the deadline has passed: the
         tick keeps spinning while it answers True (the caller bounds how long; the slave waits a few
-        tens of us for a master sample that is due).  ``late_ns`` is the wake-up's own lateness,
-        ``held_ns`` the time held; the period error counts both.
+        tens of us for a master sample that is due).  ``poll()`` (optional) is called on every turn
+        of the spin, before and after the deadline (the slave drains its inboxes there: a sample is
+        seen within microseconds of its arrival, and no callback thread competes for the GIL).
+        ``late_ns`` is the wake-up's own lateness, ``held_ns`` the time held; the period error
+        counts both.
         """
         d = self.deadline
         now = time.monotonic_ns()
@@ -242,16 +247,21 @@ class RateLoop:
         if rest > 0:
             time.sleep(rest * 1e-9)
         while True:
+            if poll is not None:
+                poll()
             now = time.monotonic_ns()
             if now >= d:
                 break
-            time.sleep(0)  # releases the GIL: zenoh's callbacks run during the spin
+            time.sleep(0)  # releases the GIL: zenoh's callbacks (if a node has any) run during the spin
         self.late_ns = now - d
+        self.lateness.add_ns(self.late_ns)
         self.held_ns = 0
         if hold is not None and hold(d, now):
             t_wake = now
             while True:
                 time.sleep(0)
+                if poll is not None:
+                    poll()
                 now = time.monotonic_ns()
                 if not hold(d, now):
                     break
@@ -278,6 +288,11 @@ class RateLoop:
         """Mark the end of the tick's work (compute time = now - tick start)."""
         self.compute.add_ns(time.monotonic_ns() - self.last_tick_ns)
 
+    def finished(self) -> None:
+        """Mark the end of everything the tick does, bookkeeping after its output included (work time =
+        now - tick start, ``work_us``); optional, for loops that do more after :meth:`done`."""
+        self.work.add_ns(time.monotonic_ns() - self.last_tick_ns)
+
     def rate_hz(self) -> float:
         if self.ticks < 2:
             return 0.0
@@ -288,6 +303,9 @@ class RateLoop:
              "period_error_us": self.period_error.summary(),
              "periods_over_2ms_fraction": self.period_error.fraction_above_us(1000.0),
              "compute_us": self.compute.summary()}
+        if self.work.n:
+            d["work_us"] = self.work.summary()
+        d["wake_lateness_us"] = self.lateness.summary()
         if self.extra_stats is not None:
             d.update(self.extra_stats())
         return d

@@ -344,6 +344,8 @@ def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict
         "period_error_us": {"p50": pe.get("p50"), "p99": pe.get("p99"), "max": pe.get("max")},
         "periods_over_2ms_fraction": loop.get("periods_over_2ms_fraction"),
         "compute_us": loop.get("compute_us"),
+        "work_us": loop.get("work_us"),
+        "wake_lateness_us": loop.get("wake_lateness_us"),
         "latency_breakdown_us": loop.get("latency_breakdown_us"),
         "loop": {k: loop.get(k) for k in ("ticks", "rebases", "holds", "realtime")},
         "latency_us": {"p50": _pct_us(mon.latency_ns, 50), "p99": _pct_us(mon.latency_ns, 99),

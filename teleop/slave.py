@@ -52,16 +52,23 @@ arrival, estimated from the master's ``t_sample_ns``) may wait up to
 period error counts it; ``--no-master-hold``).
 
 Timing (``teleop.clock.realtime_setup`` / ``loop_thread_setup``): the loop
-thread runs SCHED_FIFO on a CPU of its own, the node's other threads (zenoh's,
-the master callback) on the other CPUs; plant states wait in a ring buffer
-drained after each tick's command is out (no thread wake-up per state).
+thread runs SCHED_FIFO on a CPU of its own, the node's other threads (zenoh's)
+on the other CPUs.  No Python runs outside the loop thread: master samples and
+plant states wait in zenoh ring buffers; the loop drains the master's on every
+turn of its spin (``SLAVE_SPIN_MARGIN_NS`` before each deadline, wider than the
+phase lock's target, so a sample is stamped within microseconds of arriving)
+and the states after each tick's command is out.  A callback thread would take
+the GIL in the middle of the spin and make the tick start late (measured: wake-up
+lateness p99 74-96 us with the callback, 25-33 us without).  Per tick the IK
+takes its fast path away from the limits (:meth:`cbr.ik.DifferentialIK.step`),
+and the kinematics of the configuration the next tick starts from are computed
+after the command is out (:meth:`cbr.ik.DifferentialIK.prefetch`).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import threading
 import time
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -117,7 +124,10 @@ COMPENSATION_MAX_AGE_S = 0.1
 #: --compensate works on commands bent at least this much (rad); straighter ones get no correction.
 COMPENSATION_MIN_BEND_RAD = math.radians(3.0)
 BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
-PHASE_TARGET_NS = 80_000
+PHASE_TARGET_NS = 55_000
+#: The loop spins (polling the master inbox) this long before each deadline: wider than PHASE_TARGET_NS plus
+#: the arrival jitter, so that a sample is stamped when it arrives (the CPU is the loop's own).
+SLAVE_SPIN_MARGIN_NS = 200_000
 PHASE_GAIN = 0.1
 PHASE_MAX_SLEW_NS = 10_000
 #: Adjust the phase only on ticks that started on time (a late tick says nothing about the arrivals).
@@ -125,7 +135,7 @@ PHASE_ON_TIME_NS = 30_000
 #: A tick whose master sample is due (one master period after the last one, give or take half a
 #: tick) waits up to this long past its deadline for it: a sample a little late then makes this tick
 #: instead of the next one (+1 ms).  Counted in the period error (bounded by this).
-MASTER_HOLD_NS = 60_000
+MASTER_HOLD_NS = 80_000
 
 
 class State(IntEnum):
@@ -236,6 +246,10 @@ class SlaveController:
             if iq >= 0:
                 self._qb_lo[iq], self._qb_hi[iq] = float(base.lower_position_limit_v[iv]), float(base.upper_position_limit_v[iv])
         self._vb_max = [float(v) for v in self.ik.max_joint_velocity] if self._base_euclidean else []
+        # farther than this from a position limit (m or rad) a joint at most at its velocity limit never
+        # needs braking: the braking speed below is >= sqrt(2 a d) - 1.5 a dt >= v_max there
+        a = opts.max_joint_accel
+        self._vb_far = [(v + 1.5 * a * self.dt) ** 2 / (2.0 * a) for v in self._vb_max]
         self.q_base = [float(x) for x in base.home()]
         self.vb = [0.0] * robot.nv_base
         self.b = [0.0] * (2 * self.K)
@@ -265,7 +279,8 @@ class SlaveController:
     def _register(self, s: msg.MasterSample) -> None:
         p_tip, R_tip = self._tip()
         R_dev = matmul3(self.R_reg, matrix_from_quat(s.quaternion))
-        self._reg = (s.position_m, p_tip, matmul3(R_tip, transpose3(R_dev)))
+        # (device origin, tip origin, R_off R_reg with R_off = R_tip R_dev^T): target R = R_off R_reg R(quat)
+        self._reg = (s.position_m, p_tip, matmul3(matmul3(R_tip, transpose3(R_dev)), self.R_reg))
         self.target_p, self.target_R = p_tip, R_tip
 
     def _aligned(self, s: msg.MasterSample) -> bool:
@@ -274,11 +289,11 @@ class SlaveController:
         return rotation_angle(matmul3(R_dev, transpose3(R_tip))) <= self.opts.align_tol_rad
 
     def _target(self, s: msg.MasterSample):
-        p_dev0, p_tip0, R_off = self._reg
+        p_dev0, p_tip0, R_offreg = self._reg
         d = matvec3(self.R_reg, (s.position_m[0] - p_dev0[0], s.position_m[1] - p_dev0[1], s.position_m[2] - p_dev0[2]))
         k = self.opts.scale
         p = (p_tip0[0] + k * d[0], p_tip0[1] + k * d[1], p_tip0[2] + k * d[2])
-        R = matmul3(R_off, matmul3(self.R_reg, matrix_from_quat(s.quaternion)))
+        R = matmul3(R_offreg, matrix_from_quat(s.quaternion))
         return p, R
 
     def _hold(self, state: State, fault: str = "") -> None:
@@ -326,9 +341,8 @@ class SlaveController:
         moved = False
         if self.state == State.FOLLOWING:
             self.target_p, self.target_R = self._target(sample)
-            T = np.eye(4)
-            T[:3, :3] = self.target_R
-            T[:3, 3] = self.target_p
+            (r0, r1, r2), p = self.target_R, self.target_p
+            T = np.array(((*r0, p[0]), (*r1, p[1]), (*r2, p[2]), (0.0, 0.0, 0.0, 1.0)))
             try:
                 step = self.ik.step(np.array(self.q_base), np.array(self.b), T)
                 qb_des, b_des = step.q_base.tolist(), step.b.ravel().tolist()
@@ -423,7 +437,7 @@ class SlaveController:
             # by a dt per tick (v, v - a dt, ..., r, 0) stops within the room d, so the limit is reached
             # without exceeding the acceleration limit
             room = (self._qb_hi[i] - x0) if v > 0 else (x0 - self._qb_lo[i])
-            if room < math.inf:
+            if room < self._vb_far[i]:
                 adt = o.max_joint_accel * dt
                 d = max(room, 0.0)
                 n = math.floor(math.sqrt(0.25 + 2.0 * d / (adt * dt)) - 0.5)
@@ -448,6 +462,12 @@ class SlaveController:
                 v += c * x
             out.append(v)
         return out
+
+    def prefetch(self) -> None:
+        """While following: the IK's kinematics at the configuration the next tick starts from
+        (:meth:`cbr.ik.DifferentialIK.prefetch`), so that the tick after the next master sample skips it."""
+        if self.state == State.FOLLOWING:
+            self.ik.prefetch(np.array(self.q_base), np.array(self.b))
 
     def status_body(self) -> dict:
         c = self.counters
@@ -474,7 +494,7 @@ def build_controller_robot(robot_file: str, uncalibrated: bool, lock_base: bool 
 
 
 class _Latest:
-    """The latest decoded sample and its receive time, written from zenoh's thread."""
+    """The latest decoded master sample and its receive time (drained by the loop thread)."""
 
     def __init__(self):
         self.sample = None
@@ -492,15 +512,22 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     invalid = {"master": msg.InvalidCounter(), "state": msg.InvalidCounter(), "load": msg.InvalidCounter()}
     master, plant = _Latest(), _Latest()
     comp = _start_compensator(desc, opts) if opts.compensate else None
-    lock = threading.Lock()
 
-    def on_master(payload: bytes, t_rx: int) -> None:
-        try:
-            s = msg.decode_master(payload)
-        except DecodeError as e:
-            invalid["master"].add(e)
+    def poll_master() -> None:
+        """Drain the master inbox, from the loop's own thread (called on every turn of the spin): no
+        callback thread takes the GIL while the loop waits for it.  The receive time is the drain's,
+        within a few us of the arrival inside the spin window (SLAVE_SPIN_MARGIN_NS, wider than the
+        phase lock's target wait)."""
+        payloads = masters.drain()
+        if not payloads:
             return
-        with lock:
+        t_rx = time.monotonic_ns()
+        for payload in payloads:
+            try:
+                s = msg.decode_master(payload)
+            except DecodeError as e:
+                invalid["master"].add(e)
+                continue
             prev = master.sample
             master.sample, master.rx_ns = s, t_rx
             master.count += 1
@@ -535,12 +562,12 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
         node.declare(t)
     node.declare(TOPIC_STATUS, drop=False)
-    node.subscribe(TOPIC_MASTER, on_master)
+    masters = node.inbox(TOPIC_MASTER, INBOX_CAPACITY)
     states = node.inbox(TOPIC_STATE, INBOX_CAPACITY)
     loads = node.inbox(TOPIC_LOAD, 64) if comp is not None else None
     saved_sched = thread_scheduling()
     rt = loop_thread_setup(realtime=True)
-    loop = RateLoop(int(round(1e9 / opts.rate_hz)))
+    loop = RateLoop(int(round(1e9 / opts.rate_hz)), spin_margin_ns=SLAVE_SPIN_MARGIN_NS)
     seq = {"q": 0, "base": 0, "status": 0}
     last_mseq = -1
     end_ns = None if opts.seconds is None else time.monotonic_ns() + int(opts.seconds * 1e9)
@@ -568,11 +595,10 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     try:
         while not stop.is_set():
             held_for["count"] = -1
-            now = loop.wait(hold)
+            now = loop.wait(hold, poll_master)
             if end_ns is not None and now >= end_ns:
                 break
-            with lock:
-                s, rx = master.sample, master.rx_ns
+            s, rx = master.sample, master.rx_ns
             prx = plant.rx_ns if plant.count else None
             if opts.phase_lock and s is not None and s.seq != last_mseq and loop.late_ns < PHASE_ON_TIME_NS:
                 wait = now - rx
@@ -601,16 +627,18 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], t_cmd, mseq, mt, int(out.state),
                                                          flags, out.target_p, out.target_quat, values))
             seq["q"] += 1
-            loop.done()
-            take_states(now)
+            loop.done()  # compute: tick start -> the actuation command out (the latency-critical work)
             if ctl.nb or loop.ticks % BASE_PERIOD_TICKS == 0:
                 node.publish(TOPIC_BASE_CMD, msg.encode_command(seq["base"], time.monotonic_ns(), mseq, mt,
                                                                 int(out.state), out.flags, out.target_p,
                                                                 out.target_quat, out.base_q))
                 seq["base"] += 1
+            take_states(now)
             if loop.ticks % STATUS_PERIOD_TICKS == 0:
                 node.publish(TOPIC_STATUS, _status(ctl, loop, invalid, node, seq["status"], final=False, comp=comp))
                 seq["status"] += 1
+            ctl.prefetch()  # the next tick's kinematics, off the latency path
+            loop.finished()  # work: everything this tick did
         body = _status_body(ctl, loop, invalid, node, final=True, comp=comp)
         node.publish(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(), body))
         time.sleep(0.05)  # let the final status leave before the session closes

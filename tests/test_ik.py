@@ -326,3 +326,97 @@ def test_manipulability_is_the_weighted_jacobians_smallest_singular_value():
     assert st.manipulability == pytest.approx(np.linalg.svd(J, compute_uv=False)[5], rel=1e-6)
     assert st.error_position_m == pytest.approx(0.0, abs=1e-15) and not st.near_singular
     np.testing.assert_allclose(st.q_base, q, atol=1e-15)
+
+
+# ------------------------------------------------------------------ the fast path
+
+#: The fast path (cbr.ik.DifferentialIK._step_fast) and the general one compute the same step in a different
+#: order of floating-point operations: they agree to rounding (configurations m or rad; the velocities are
+#: the displacement over dt, so 1/dt times that; the manipulability m).
+FAST_PATH_TOL = 1e-13
+
+
+def _random_target(robot, q, b, rng, dp_m: float, da_rad: float) -> np.ndarray:
+    T = robot.transform_world_from_tip(q, b)
+    T[:3, 3] += rng.normal(0.0, dp_m, 3)
+    T[:3, :3] = T[:3, :3] @ pin.exp3(rng.normal(0.0, da_rad, 3))
+    return T
+
+
+def _assert_same_step(a: IKStep, g: IKStep, dt: float = 1e-3):
+    for name, tol in (("q_base", FAST_PATH_TOL), ("b", FAST_PATH_TOL), ("q_dot_base", FAST_PATH_TOL / dt),
+                      ("b_dot", FAST_PATH_TOL / dt)):
+        np.testing.assert_allclose(getattr(a, name), getattr(g, name), rtol=0, atol=tol, err_msg=name)
+    assert a.limited == g.limited and a.near_singular == g.near_singular
+    for name in ("error_position_m", "error_orientation_rad", "error_weighted_m"):
+        assert getattr(a, name) == pytest.approx(getattr(g, name), rel=1e-12, abs=1e-15), name
+    # the smallest singular value comes from an eigenvalue of Jw Jw^T: rounding of the largest one (~1e-16 of it)
+    assert a.manipulability == pytest.approx(g.manipulability, abs=100 * FAST_PATH_TOL)
+
+
+@pytest.mark.parametrize("which", ["stage", "ur5", "stage-one-segment"])
+def test_fast_path_equals_the_general_path(which):
+    """Away from every limit the fast path takes the step, and it is the general path's step: small and
+    large pose errors (velocity-limited or not), straight (near-singular) and bent configurations."""
+    robot = {"stage": stage_robot, "ur5": ur5_robot,
+             "stage-one-segment": lambda: stage_robot("xu_simaan_7p5mm.toml")}[which]()
+    ik = DifferentialIK(robot, orientation_weight=0.02, base_weight=1e4, dt=1e-3)
+    rng = np.random.default_rng(SEED)
+    taken = 0
+    for i in range(200):
+        q, b = feasible_random(robot, ik, rng, shrink=0.5)
+        if i % 10 == 0:
+            b = np.zeros_like(b)  # straight: the weighted Jacobian is near singular
+        T = _random_target(robot, q, b, rng, dp_m=10.0 ** rng.uniform(-6, -2), da_rad=10.0 ** rng.uniform(-5, -1))
+        before = ik.fast_steps
+        ik.fast_path = True
+        a = ik.step(q, b, T)
+        taken += ik.fast_steps - before
+        ik.fast_path = False
+        g = ik.step(q, b, T)
+        _assert_same_step(a, g)
+    assert taken >= 150, f"the fast path took only {taken} of 200 steps away from the limits"
+
+
+def test_fast_path_gives_way_near_a_limit():
+    """Within one step of a stroke, bending or joint limit the general path decides (the fast one declines)."""
+    robot = stage_robot()
+    ik = DifferentialIK(robot, orientation_weight=0.02, dt=1e-3)
+    rng = np.random.default_rng(SEED)
+    q, b = feasible_random(robot, ik, rng, shrink=0.5)
+    lim = robot.continuum.limits[0]
+    near_bend = b.copy()
+    near_bend[0] = [lim.max_bending_rad - 1e-4, 0.0]
+    near_joint = q.copy()
+    near_joint[0] = robot.base.upper_position_limit_v[0] - 1e-7
+    for qq, bb in ((q, near_bend), (near_joint, b)):
+        if ik.violations(qq, bb):
+            continue  # the bend may violate a stroke first: that configuration is not a valid start
+        before = ik.fast_steps
+        T = _random_target(robot, qq, bb, rng, 1e-3, 1e-2)
+        st = ik.step(qq, bb, T)
+        assert ik.fast_steps == before
+        assert not ik.violations(st.q_base, st.b)
+
+
+def test_prefetch_is_used_only_at_its_own_configuration():
+    robot = stage_robot()
+    ik = DifferentialIK(robot, orientation_weight=0.02, dt=1e-3)
+    rng = np.random.default_rng(SEED)
+    q, b = feasible_random(robot, ik, rng, shrink=0.5)
+    q2, b2 = feasible_random(robot, ik, rng, shrink=0.5)
+    T = _random_target(robot, q, b, rng, 1e-3, 1e-2)
+    plain = ik.step(q, b, T)
+    ik.prefetch(q, b)
+    _assert_same_step(ik.step(q, b, T), plain)
+    ik.prefetch(q2, b2)  # a stale prefetch (another configuration) must not be used
+    _assert_same_step(ik.step(q, b, T), plain)
+    b_moved = b.copy()
+    b_moved[0, 0] += 1e-15 if b_moved[0, 0] == 0 else b_moved[0, 0] * 4e-16
+    ik.prefetch(q, b_moved)
+    ik.fast_path = False
+    ref = ik.step(q, b, T)
+    ik.fast_path = True
+    _assert_same_step(ik.step(q, b, T), ref)
+    with pytest.raises(ParameterError):
+        ik.prefetch(q[:2], b)
