@@ -718,6 +718,8 @@ def _circular_inverse(L, geom: SubsegmentGeometry):
 
 #: Start lengths this close to the requested ones need no homotopy in the lengths (m).
 _SAME_LENGTH_M = 1e-6
+#: A loaded start this close in every length (m) is first tried with lengths and load changed at once.
+_WARM_LENGTH_M = 100e-6
 #: Below this circular-model bending angle the lengths are taken as a straight segment (rad).
 _STRAIGHT_RAD = 1e-6
 
@@ -754,6 +756,17 @@ def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentG
     start_wrench = PlanarWrench() if isinstance(start, SubsegmentSolution) else start.wrench
     L_start = start.length_m[:3] if isinstance(start, SubsegmentSolution) else \
         _evaluate(u0, geom, turn, start_wrench, jacobian=False)[0][11:14]
+    if isinstance(start, LoadedSubsegment) and np.abs(L_start - L).max() <= _WARM_LENGTH_M:
+        # a warm start along a trajectory: new lengths and new load in one Newton solve (the homotopies
+        # below when it fails or lands on another branch)
+        prob = _Problem(geom, turn, wrench, rows, tuple(range(14)), targets)
+        try:
+            u, it, resid, lam = _solve(prob, u0)
+            if float(np.abs(u[[_C_A, _C_D]] - u0[[_C_A, _C_D]]).max()) <= MAX_ANGLE_STEP_RAD:
+                return _build(prob, u, it, resid)
+        except ConvergenceError:
+            pass
+        turn = start.turn_base
     if np.abs(L_start - L).max() > _SAME_LENGTH_M:
         # the equilibrium with these lengths under the start's load first: a homotopy in the lengths
         def make_l(s):

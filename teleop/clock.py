@@ -248,11 +248,12 @@ class RateLoop:
             time.sleep(rest * 1e-9)
         while True:
             if poll is not None:
-                poll()
+                poll()  # a polling loop has no callbacks to let run: no syscall per turn
+            else:
+                time.sleep(0)  # releases the GIL: zenoh's callbacks run during the spin
             now = time.monotonic_ns()
             if now >= d:
                 break
-            time.sleep(0)  # releases the GIL: zenoh's callbacks (if a node has any) run during the spin
         self.late_ns = now - d
         self.lateness.add_ns(self.late_ns)
         self.held_ns = 0

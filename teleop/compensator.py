@@ -204,8 +204,8 @@ class CompensatorThread(PeriodicThread):
         return True
 
 
-_IN, _OUT = 9, 14  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
-#                   compute p50 (ms), wall per step p50 (ms)
+_IN, _OUT = 9, 17  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
+#                   compute p50 (ms), wall per step p50 (ms), the q_cmd of delta_q
 
 
 def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
@@ -232,7 +232,8 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
                 std = e.std[:2]
                 f = e.force_bds_n
                 sout.write([*ct.correction(), *f, float(std[0]), float(std[1]), time.monotonic(), float(ct.stats.steps),
-                            float(sum(ct.stats.errors.values())), float(ct.stats.refused), comp_ms, wall_ms])
+                            float(sum(ct.stats.errors.values())), float(ct.stats.refused), comp_ms, wall_ms,
+                            *vals[0:3]])
             else:
                 _, o = sout.read()
                 o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
@@ -247,7 +248,9 @@ class CompensatorProcess(SpawnedWorker):
     Same exchange: ``submit(q_cmd, q_applied, tau)`` and ``correction()`` (finite, held on errors),
     through shared memory with a seqlock (no lock on the loop's side); ``estimate_force()`` gives
     the latest (force in BDS (3,) N, std of f_x, f_y (2,) N) and ``counts()`` (steps, errors,
-    refused).  The process is spawned (a fresh interpreter: about a second to start).
+    refused).  The process is spawned (a fresh interpreter: about a second to start).  It runs at normal
+    priority on every CPU: tried at SCHED_FIFO on the loop's CPU, it took that CPU's idle time from the
+    plant's loaded truth, whose samples then stalled for up to 0.8 s (stale forces for the estimator).
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
@@ -268,6 +271,13 @@ class CompensatorProcess(SpawnedWorker):
     def correction(self) -> tuple[float, float, float]:
         _, o = self._sout.read()
         return (o[0], o[1], o[2])
+
+    def correction_for(self) -> tuple[tuple[float, float, float], float, tuple[float, float, float]]:
+        """(correction (3,) m, its age s (inf before the first), the uncompensated command (3,) m it was
+        computed for), from one consistent read."""
+        _, o = self._sout.read()
+        age = time.monotonic() - o[8] if o[8] > 0.0 else math.inf
+        return (o[0], o[1], o[2]), age, (o[14], o[15], o[16])
 
     def correction_age_s(self) -> float:
         """Seconds since the latest correction was computed (inf before the first)."""

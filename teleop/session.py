@@ -368,7 +368,8 @@ def _summary(o, desc, mon: Monitor, results: dict, stop_times: dict, codes: dict
         summary["tip_load"] = {"force_true_bds_n": mon.load_force, "compensate": o.compensate,
                                "error_rms": {"position_m": _rms(mon.load_p), "angle_rad": _rms(mon.load_a),
                                              "samples": len(mon.load_p)},
-                               "compensation": comp}
+                               "compensation": comp,
+                               "truth": results.get("plant", {}).get("tip_load", {})}
     if o.record:
         summary["record"] = results.get("logger", {})
     return summary

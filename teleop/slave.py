@@ -119,15 +119,20 @@ BASE_WEIGHT = 1e4
 DLS_DAMPING = 1e-3
 ROTATION_WEIGHT_M_PER_RAD = 0.02
 STATUS_PERIOD_TICKS = 50  # 20 Hz
-#: --compensate: a correction older than this (s) is not applied (10 periods of the 100 Hz compensator).
-COMPENSATION_MAX_AGE_S = 0.1
+#: --compensate: a correction older than this (s), or computed for a command farther than this from the
+#: current one (m, any secondary), is not applied.  Along the default circle under 0.5 N the correction
+#: (10-20 um) changes by about 2.7 % of the command's change, so 0.15 mm of drift costs at most ~4 um of
+#: it: a compensator stalled for 100-250 ms (seen on a loaded 2-core machine) then still helps, where a
+#: pure age limit of 0.1 s dropped the correction to zero.
+COMPENSATION_MAX_AGE_S = 0.5
+COMPENSATION_MAX_DRIFT_M = 0.15e-3
 #: --compensate works on commands bent at least this much (rad); straighter ones get no correction.
 COMPENSATION_MIN_BEND_RAD = math.radians(3.0)
 BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
 PHASE_TARGET_NS = 55_000
 #: The loop spins (polling the master inbox) this long before each deadline: wider than PHASE_TARGET_NS plus
 #: the arrival jitter, so that a sample is stamped when it arrives (the CPU is the loop's own).
-SLAVE_SPIN_MARGIN_NS = 200_000
+SLAVE_SPIN_MARGIN_NS = 120_000
 PHASE_GAIN = 0.1
 PHASE_MAX_SLEW_NS = 10_000
 #: Adjust the phase only on ticks that started on time (a late tick says nothing about the arrivals).
@@ -618,10 +623,13 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             last_mseq = s.seq if s is not None else -1
             values, flags = out.q_m, out.flags
             if comp is not None:
-                # a correction is right only near the configuration it was computed for: a stale one (the
-                # compensator stalled or fails, e.g. straight) is dropped rather than held
-                age = comp.correction_age_s()
-                dq = comp.correction() if age <= COMPENSATION_MAX_AGE_S else (0.0,) * len(ctl.q)
+                # a correction is right only near the command it was computed for: one computed for a command
+                # farther than COMPENSATION_MAX_DRIFT_M, or older than COMPENSATION_MAX_AGE_S (the compensator
+                # stopped, or fails, e.g. straight), is dropped rather than held
+                dq, age, q_for = comp.correction_for()
+                if age > COMPENSATION_MAX_AGE_S or \
+                        max(abs(a - b) for a, b in zip(ctl.q, q_for)) > COMPENSATION_MAX_DRIFT_M:
+                    dq = (0.0,) * len(ctl.q)
                 values, f = _compensated(ctl, dq)
                 flags |= f
             node.publish(TOPIC_Q_CMD, msg.encode_command(seq["q"], t_cmd, mseq, mt, int(out.state),

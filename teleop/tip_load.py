@@ -53,7 +53,9 @@ __all__ = ["one_subsegment_geometry", "TipLoad", "NoLoad", "ConstantForce", "Spr
 
 TRUTH_RATE_HZ = 100.0
 DEFAULT_TAU_SIGMA_N = 0.01
-_FIXED_POINT_TOL_N = 1e-7
+#: The pose-load fixed point stops when the load moved less than this (N, or N m / L): its effect on the tip
+#: is then ~1e-6 of the load's deflection at 0.5 N, far below what a session resolves.
+_FIXED_POINT_TOL_N = 1e-6
 _FIXED_POINT_ITER = 50
 
 
@@ -202,6 +204,7 @@ class LoadedTruth:
         self.rng = np.random.default_rng(seed)
         self._prev: LoadedSubsegment | None = None
         self._prev_unloaded: SubsegmentSolution | None = None
+        self._prev_delta0: float | None = None  # the unloaded bending plane of the previous solve
 
     def _planar(self, p, R, delta):
         f, m = self.load.wrench_bds(p, R)
@@ -237,7 +240,9 @@ class LoadedTruth:
         p, R, delta = p0, R0, s0.delta_rad
         if isinstance(start, LoadedSubsegment):
             p, R = pose_sps(start)
-            delta = start.delta_rad
+            # the previous state's load-induced turn of the bending plane, carried to this command's plane
+            delta = s0.delta_rad + (start.delta_rad - self._prev_delta0) if self._prev_delta0 is not None \
+                else start.delta_rad
         w, oop, f = self._planar(p, R, delta)
         it = 0
         for it in range(1, _FIXED_POINT_ITER + 1):
@@ -254,6 +259,7 @@ class LoadedTruth:
             raise ConvergenceError("loaded truth: pose and contact load did not settle (a stiff contact?)",
                                    change, _FIXED_POINT_ITER, st.alpha_rad)
         self._prev = st
+        self._prev_delta0 = s0.delta_rad
         tau = tau_of(st)
         noisy = tau + self.sigma * self.rng.standard_normal(3) if self.sigma > 0 else tau.copy()
         return TruthSample(np.asarray(q_m, float).copy(), L, st, s0, p, R, p0, R0, st.wrench, oop, f, tau, noisy, it,
