@@ -58,8 +58,9 @@ plant states wait in zenoh ring buffers; the loop drains the master's on every
 turn of its spin (``SLAVE_SPIN_MARGIN_NS`` before each deadline, wider than the
 phase lock's target, so a sample is stamped within microseconds of arriving)
 and the states after each tick's command is out.  A callback thread would take
-the GIL in the middle of the spin and make the tick start late (measured: wake-up
-lateness p99 74-96 us with the callback, 25-33 us without).  Per tick the IK
+the GIL in the middle of the spin and make the tick start late, and the spin
+then needs a syscall per turn to let it run (measured wake-up lateness p99: 74-96
+us with the callback, 25-33 us with the syscall alone, 2-3 us with neither).  Per tick the IK
 takes its fast path away from the limits (:meth:`cbr.ik.DifferentialIK.step`),
 and the kinematics of the configuration the next tick starts from are computed
 after the command is out (:meth:`cbr.ik.DifferentialIK.prefetch`).
