@@ -109,15 +109,24 @@ class OnlineCompensation:
         res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
         return StepOutput(est, res, time.perf_counter() - t0)
 
+    def predict_deflection(self, q_cmd_m, estimate: WrenchEstimate) -> np.ndarray:
+        """(3,) m in BDS: the tip's displacement under ``estimate``'s wrench with the uncompensated command,
+        from the unloaded tip of that command (what compensation removes; the viewer adds it to the drawn
+        tip).  Raises CbrError subclasses."""
+        bd, st = self._predict(q_cmd_m, estimate)
+        return pose_sps(st)[0] - pose_sps(bd.solution)[0]
+
     def predict_uncompensated(self, q_cmd_m, estimate: WrenchEstimate):
         """(position (3,) m, rotation (3, 3)) in BDS the tip would have under ``estimate``'s wrench with
         the uncompensated command (for display: the deflection the compensation removes).  One
         deflection, a few ms: call it at display rate.  Raises CbrError subclasses."""
+        return pose_sps(self._predict(q_cmd_m, estimate)[1])
+
+    def _predict(self, q_cmd_m, estimate: WrenchEstimate):
         from cbr import loads as _L
         bd = self.actuation.unloaded(q_cmd_m)
         w = rotate_plane(estimate.wrench, estimate.state.delta_rad, bd.delta_rad)
-        st = _L.deflect(bd.lengths_m, w, self.geometry, start=estimate.state)
-        return pose_sps(st)
+        return bd, _L.deflect(bd.lengths_m, w, self.geometry, start=estimate.state)
 
     def reset(self) -> None:
         self.estimator.reset()
@@ -204,8 +213,11 @@ class CompensatorThread(PeriodicThread):
         return True
 
 
-_IN, _OUT = 9, 17  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
-#                   compute p50 (ms), wall per step p50 (ms), the q_cmd of delta_q
+_IN, _OUT = 9, 20  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
+#                   compute p50 (ms), wall per step p50 (ms), the q_cmd of delta_q, predicted deflection
+#: Every this many steps the worker also predicts the uncompensated deflection (for the viewer; one loaded
+#: solve, ~3 ms: 10 Hz at the default rate).
+PREDICT_EVERY_STEPS = 10
 
 
 def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
@@ -215,6 +227,7 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     last = 0.0
     walls: list[float] = []
+    pred = [0.0, 0.0, 0.0]
     pacer = Pacer(rate_hz)
     while not stop.value:
         seq, vals = sin.read()
@@ -231,9 +244,14 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
                 e = ct.estimate()
                 std = e.std[:2]
                 f = e.force_bds_n
+                if ct.stats.steps % PREDICT_EVERY_STEPS == 1:
+                    try:
+                        pred = [float(v) for v in online.predict_deflection(np.array(vals[0:3]), e)]
+                    except CbrError:
+                        pass  # keep the last prediction: it is for display only
                 sout.write([*ct.correction(), *f, float(std[0]), float(std[1]), time.monotonic(), float(ct.stats.steps),
                             float(sum(ct.stats.errors.values())), float(ct.stats.refused), comp_ms, wall_ms,
-                            *vals[0:3]])
+                            *vals[0:3], *pred])
             else:
                 _, o = sout.read()
                 o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
@@ -278,6 +296,11 @@ class CompensatorProcess(SpawnedWorker):
         _, o = self._sout.read()
         age = time.monotonic() - o[8] if o[8] > 0.0 else math.inf
         return (o[0], o[1], o[2]), age, (o[14], o[15], o[16])
+
+    def predicted_deflection(self) -> tuple[float, float, float]:
+        """The latest predicted uncompensated deflection (3,) m in BDS (zeros before the first)."""
+        _, o = self._sout.read()
+        return (o[17], o[18], o[19])
 
     def correction_age_s(self) -> float:
         """Seconds since the latest correction was computed (inf before the first)."""

@@ -699,7 +699,8 @@ def _status_body(ctl: SlaveController, loop: RateLoop, invalid, node: Node, fina
         body["compensation"] = {"target": ctl.opts.compensate, "steps": steps, "errors": errors, "refused": refused,
                                 "step_ms_p50": {"compute": _finite_or_none(step_ms[0]), "wall": _finite_or_none(step_ms[1])},
                                 "correction_m": list(comp.correction()), "force_estimate_bds_n": list(f),
-                                "force_std_n": list(std)}
+                                "force_std_n": list(std),
+                                "uncompensated_deflection_bds_m": list(comp.predicted_deflection())}
     body["loop"] = loop.stats() if (final or loop.ticks % (10 * STATUS_PERIOD_TICKS) == 0) else {
         "ticks": loop.ticks, "rate_hz": loop.rate_hz()}
     body["invalid"] = {k: dict(v.by_reason) for k, v in invalid.items()}

@@ -406,6 +406,7 @@ def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -
     prev = [0.0] * _SAMPLE
     solves = errors = 0
     times: list[float] = []
+    solve_max = gap_max = 0.0
     pacer = Pacer(rate_hz)
     while not stop.value:
         seq, q = sin.read()
@@ -417,10 +418,13 @@ def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -
             else:
                 solves += 1
                 times.append(s.solve_s)
-                cur = [time.monotonic(), *s.deflection_m, *s.deflection_rotvec, *s.tau_n, *s.lengths_m, *s.q_m,
-                       *s.force_bds_n]
-                p50 = float(np.median(times[-200:]))
-                sout.write(prev + cur + [float(solves), float(errors), p50])
+                del times[:-200]
+                now = time.monotonic()
+                if prev[0] > 0.0:
+                    gap_max = max(gap_max, now - prev[0])
+                solve_max = max(solve_max, s.solve_s)
+                cur = [now, *s.deflection_m, *s.deflection_rotvec, *s.tau_n, *s.lengths_m, *s.q_m, *s.force_bds_n]
+                sout.write(prev + cur + [float(solves), float(errors), float(np.median(times)), solve_max, gap_max])
                 prev = cur
             if errors and solves == 0:
                 _, o = sout.read()
@@ -439,7 +443,7 @@ class TruthProcess(SpawnedWorker):
         r = float(rate_hz)
         if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
             raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
-        super().__init__(_truth_worker, "loaded-truth", 3, 2 * _SAMPLE + 3, (geometry, float(kappa), load, int(seed), r))
+        super().__init__(_truth_worker, "loaded-truth", 3, 2 * _SAMPLE + 5, (geometry, float(kappa), load, int(seed), r))
         self.rate_hz = r
 
     def set_q(self, q_m) -> None:
@@ -469,4 +473,4 @@ class TruthProcess(SpawnedWorker):
         _, o = self._sout.read()
         n = 2 * _SAMPLE
         return {"solves": int(o[n]), "errors": int(o[n + 1]), "rate_hz": self.rate_hz, "solve_ms_p50": 1e3 * o[n + 2],
-                "process": True}
+                "solve_ms_max": 1e3 * o[n + 3], "longest_gap_ms": 1e3 * o[n + 4], "process": True}

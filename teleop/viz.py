@@ -16,7 +16,11 @@ What the scene shows (world = the base URDF's root, m):
   secondaries of the exact model differ by tens of micrometres);
 * the operator's scaled target pose carried by the slave's ``slave/q_cmd``
   (green sphere and triad) and the tracker's measurement ``plant/tracker``
-  (cyan cube).
+  (cyan cube);
+* with ``--compensate``, from the slave's ``slave/status``: the estimated tip
+  force, an orange arrow from the tip (``FORCE_ARROW_M_PER_N``), and the
+  uncompensated prediction, a red ball at the tip plus the predicted deflection
+  (where the tip would be without compensation).
 
 The continuum robot is placed at ``T_world_bds`` (the base's attach frame and
 mount).  The camera looks at the robot's midpoint, which the scene is shifted to
@@ -70,7 +74,7 @@ import numpy as np
 
 from . import DEFAULT_ROBOT_FILE
 from .errors import DecodeError, TeleopError
-from .transport import (TOPIC_BASE_CMD, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER, LOOPBACK, key_prefix)
+from .transport import (TOPIC_BASE_CMD, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, TOPIC_TRACKER, LOOPBACK, key_prefix)
 
 if TYPE_CHECKING:  # heavy imports stay out of the server process
     import cbr
@@ -111,6 +115,13 @@ COLOR_PRIMARY = 0xFFE000
 COLOR_DISK = 0x80B0FF
 COLOR_TARGET = 0x20C040
 COLOR_TRACKER = 0x00E0FF
+#: --compensate: the estimated tip force (an arrow from the tip) and the uncompensated prediction (a ball
+#: where the tip would be without compensation: the drawn tip plus the predicted deflection).
+COLOR_FORCE = 0xFF6000
+COLOR_PREDICTION = 0xFF2020
+#: The force arrow's length per newton (m/N), and the smallest force drawn (N).
+FORCE_ARROW_M_PER_N = 0.02
+FORCE_ARROW_MIN_N = 1e-3
 #: The base is redrawn (one request per visual of its URDF) when a joint moved more than this (m or rad).
 BASE_REDRAW_TOL = 1e-5
 #: Sides of a backbone tube's cross-section.
@@ -532,6 +543,34 @@ def box_mesh(size_m: float, color: int) -> Mesh:
     return Mesh.merge(meshes)
 
 
+def arrow_mesh(length_m: float, radius_m: float, color: int) -> Mesh:
+    """An arrow along +z from the origin, ``length_m`` long (m): a shaft and a head 3 radii wide, the last
+    fifth of the length (at least 4 radii when it fits)."""
+    head = min(max(0.2 * length_m, 4.0 * radius_m), length_m)
+    shaft = length_m - head
+    parts = [cylinder_mesh(3.0 * radius_m, head, color, 16).moved(_translation((0.0, 0.0, shaft + head / 2)))]
+    if shaft > 0.0:
+        parts.append(cylinder_mesh(radius_m, shaft, color, 12).moved(_translation((0.0, 0.0, shaft / 2))))
+    # the head tapers: its top ring shrinks to a point
+    m = parts[0]
+    top = m.vertices[:, 2] > shaft + head / 2 - 1e-12
+    m.vertices[top, :2] = 0.0
+    return Mesh.merge(parts)
+
+
+def rotation_z_to(direction) -> np.ndarray:
+    """(3, 3) rotation taking +z onto the unit vector along ``direction`` (3,) (the shortest one)."""
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ d)
+    if c < -1.0 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(z, d)
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
 def triad_mesh(length_m: float, radius_m: float) -> Mesh:
     """Three cylinders from the origin along x (red), y (green), z (blue)."""
     parts = []
@@ -588,6 +627,10 @@ class Frame:
     target: Pose | None = None
     tracker: Pose | None = None
     q_base: np.ndarray | None = None
+    #: with compensation (the slave's status): the estimated tip force (3,) N and the predicted uncompensated
+    #: deflection (3,) m, both in segment 0's BDS
+    force_bds_n: tuple[float, float, float] | None = None
+    deflection_bds_m: tuple[float, float, float] | None = None
 
 
 class RobotScene:
@@ -691,6 +734,7 @@ class RobotScene:
         self._target_triad = triad_mesh(0.8 * r, r / 20)
         self._target_ball = sphere_mesh(r / 4, COLOR_TARGET)
         self._tracker_box = box_mesh(r / 3, COLOR_TRACKER)
+        self._prediction_ball = sphere_mesh(r / 6, COLOR_PREDICTION)
         # opaque parts: colours per vertex; translucent ones (disks, the target's ball) share one material
         self._mat_opaque = self.mg.MeshPhongMaterial(color=0xFFFFFF, vertexColors=True)
         self._mat_glass = self.mg.MeshPhongMaterial(color=0xFFFFFF, vertexColors=True, opacity=0.45, transparent=True)
@@ -786,7 +830,7 @@ class RobotScene:
             if not np.array_equal(b, now["b"]):
                 now["b"] = b.copy()
                 self._dirty = True
-        for name in ("tip", "target", "tracker"):
+        for name in ("tip", "target", "tracker", "force_bds_n", "deflection_bds_m"):
             v = getattr(frame, name)
             if v is not None and v != now.get(name):
                 now[name] = v
@@ -820,6 +864,20 @@ class RobotScene:
             glass.append(self._target_ball.moved(T))
         if "tracker" in now:
             opaque.append(self._tracker_box.moved(Tm @ pose_matrix(*now["tracker"])))
+        if "tip" in now:
+            p_tip = (Tm @ pose_matrix(*now["tip"]))[:3, 3]
+            R_wb = Tw[:3, :3]
+            f = np.asarray(now.get("force_bds_n") or (0.0, 0.0, 0.0), dtype=float)
+            if float(np.linalg.norm(f)) >= FORCE_ARROW_MIN_N:
+                f_w = R_wb @ f
+                T = np.eye(4)
+                T[:3, :3] = rotation_z_to(f_w)
+                T[:3, 3] = p_tip
+                length = FORCE_ARROW_M_PER_N * float(np.linalg.norm(f))
+                opaque.append(arrow_mesh(length, self.marker_size_m / 30, COLOR_FORCE).moved(T))
+            d = now.get("deflection_bds_m")
+            if d is not None and any(d):
+                opaque.append(self._prediction_ball.moved(_translation(p_tip + R_wb @ np.asarray(d, dtype=float))))
         return Mesh.merge(opaque), Mesh.merge(glass)
 
     @property
@@ -833,6 +891,15 @@ class RobotScene:
 
 
 # ====================================================================== the drawing loop
+
+def _finite3(v: Any) -> tuple[float, float, float] | None:
+    """Three finite floats from a status field, else None (a malformed status draws nothing)."""
+    try:
+        t = tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        return None
+    return t if len(t) == 3 and all(math.isfinite(x) for x in t) else None
+
 
 def _pct(v: Sequence[float], p: float) -> float | None:
     return float(np.percentile(np.asarray(v), p)) if len(v) else None
@@ -850,7 +917,7 @@ class VizNode:
     a full key ``cbr/<robot>/<topic>`` is accepted too.
     """
 
-    TOPICS = (TOPIC_STATE, TOPIC_Q_CMD, TOPIC_TRACKER, TOPIC_BASE_CMD)
+    TOPICS = (TOPIC_STATE, TOPIC_Q_CMD, TOPIC_TRACKER, TOPIC_BASE_CMD, TOPIC_STATUS)
 
     def __init__(self, scene: RobotScene, rate_hz: float = DEFAULT_RATE_HZ):
         if not (0.0 < rate_hz <= 1000.0):
@@ -898,7 +965,7 @@ class VizNode:
             return m
         from . import messages as msg
         dec = {TOPIC_STATE: msg.decode_state, TOPIC_Q_CMD: msg.decode_command, TOPIC_TRACKER: msg.decode_tracker,
-               TOPIC_BASE_CMD: msg.decode_command}[topic]
+               TOPIC_BASE_CMD: msg.decode_command, TOPIC_STATUS: msg.decode_status}[topic]
         try:
             return dec(bytes(m))
         except DecodeError as e:
@@ -928,6 +995,11 @@ class VizNode:
         bc = self._decode(TOPIC_BASE_CMD, slots[TOPIC_BASE_CMD]) if TOPIC_BASE_CMD in slots else None
         if f.q_base is None and bc is not None and len(bc.values) == self.scene.q_base.size and bc.values:
             f.q_base = np.asarray(bc.values, dtype=float)
+        status = self._decode(TOPIC_STATUS, slots[TOPIC_STATUS]) if TOPIC_STATUS in slots else None
+        comp = status.body.get("compensation") if status is not None and isinstance(status.body, dict) else None
+        if isinstance(comp, dict):
+            f.force_bds_n = _finite3(comp.get("force_estimate_bds_n"))
+            f.deflection_bds_m = _finite3(comp.get("uncompensated_deflection_bds_m"))
         return f
 
     def draw_once(self) -> int:

@@ -206,6 +206,9 @@ def test_compensator_thread_holds_on_errors_and_never_gives_nan():
     # the display's uncompensated prediction: the loaded truth of the uncompensated command
     p, R = ct.online.predict_uncompensated(q, ct.estimate())
     assert np.linalg.norm(p - s.position_m) < 0.02e-3 and np.linalg.norm(p - s.unloaded_position_m) > 0.2e-3
+    # and as the viewer gets it: the deflection from the unloaded tip of the same command
+    d = ct.online.predict_deflection(q, ct.estimate())
+    assert np.linalg.norm(d - s.deflection_m) < 0.02e-3
 
 
 # ---------------------------------------------------------------------------
@@ -264,6 +267,9 @@ def test_compensator_process_gives_the_threads_correction():
         assert np.abs(np.array(cp.correction()) - ct.correction()).max() < 1e-12
         f, std = cp.estimate_force()
         assert np.abs(np.array(f) - ct.estimate().force_bds_n).max() < 1e-12 and min(std) > 0
+        # the first step also predicts the uncompensated deflection (for the viewer)
+        np.testing.assert_allclose(cp.predicted_deflection(), ct.online.predict_deflection(q, ct.estimate()),
+                                   atol=1e-12)
     finally:
         cp.stop()
     assert not cp._proc.is_alive()

@@ -389,3 +389,47 @@ def test_viz_node_draws_what_zenoh_brings(tmp_path):
     xs = np.nonzero((r > 0.3) & (bl > 0.3) & (g < 0.5 * np.minimum(r, bl)) & (np.abs(r - bl) < 0.3))[1]
     # bent 40 deg across the view the secondaries span about 100 px; straight (not the states') about 45
     assert xs.max() - xs.min() > 80, (xs.min(), xs.max())
+
+
+# ---------------------------------------------------------------- compensation: the force arrow, the prediction
+
+def test_force_arrow_and_uncompensated_prediction_come_from_the_status(server):
+    """The slave's status (--compensate) carries the estimated force and the predicted uncompensated deflection
+    (BDS): the arrow starts at the drawn tip, points along the force in the world and is FORCE_ARROW_M_PER_N
+    long per newton; the prediction's ball sits at the tip plus the deflection; a malformed field draws nothing."""
+    from teleop.transport import TOPIC_STATUS
+    from teleop.viz import COLOR_FORCE, COLOR_PREDICTION, FORCE_ARROW_M_PER_N, Mesh
+    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
+    node = VizNode(scene, 30.0)
+    b = (0.3, -0.2)
+    tip_bds = scene.disk_poses(np.array([b]))[-1]
+    T_tip = scene.T_world_bds @ tip_bds
+    st = msg.encode_state(1, time.monotonic_ns(), 1, (0.0, 0.0, 0.0), b, tuple(T_tip[:3, 3]), (1.0, 0.0, 0.0, 0.0))
+    f_bds, d_bds = (0.3, -0.4, 0.0), (1e-3, 0.5e-3, -0.2e-3)
+    body = {"compensation": {"force_estimate_bds_n": list(f_bds), "uncompensated_deflection_bds_m": list(d_bds)}}
+    node.submit_payload(TOPIC_STATE, st)
+    node.submit_payload(TOPIC_STATUS, msg.encode_status(1, time.monotonic_ns(), "following", body))
+    assert node.draw_once() == 1
+    opaque, _ = scene.frame_meshes()
+
+    def of_color(m: Mesh, color: int) -> np.ndarray:
+        rgb = np.array([(color >> 16) & 255, (color >> 8) & 255, color & 255]) / 255.0
+        return m.vertices[np.all(np.abs(m.colors - rgb) < 1e-9, axis=1)]
+
+    R_wb = scene.T_world_bds[:3, :3]
+    u = R_wb @ np.array(f_bds) / np.linalg.norm(f_bds)
+    arrow = of_color(opaque, COLOR_FORCE) - T_tip[:3, 3]
+    along = arrow @ u
+    assert along.min() == pytest.approx(0.0, abs=1e-12)
+    assert along.max() == pytest.approx(FORCE_ARROW_M_PER_N * np.linalg.norm(f_bds), rel=1e-9)
+    assert np.abs(arrow - np.outer(along, u)).max() < 3 * scene.marker_size_m / 30 + 1e-12  # a thin arrow along u
+    ball = of_color(opaque, COLOR_PREDICTION)
+    centre = (ball.min(axis=0) + ball.max(axis=0)) / 2
+    np.testing.assert_allclose(centre, T_tip[:3, 3] + R_wb @ np.array(d_bds), atol=1e-9)
+    # a malformed status field: no arrow, no ball (and nothing raises)
+    bad = {"compensation": {"force_estimate_bds_n": ["x", 1, 2], "uncompensated_deflection_bds_m": [1e-3, 0.0]}}
+    node.submit_payload(TOPIC_STATUS, msg.encode_status(2, time.monotonic_ns(), "following", bad))
+    scene._now.pop("force_bds_n"), scene._now.pop("deflection_bds_m")
+    node.draw_once()
+    opaque, _ = scene.frame_meshes()
+    assert of_color(opaque, COLOR_FORCE).size == 0 and of_color(opaque, COLOR_PREDICTION).size == 0
