@@ -38,6 +38,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
+from scipy.linalg import solve_triangular as _solve_tri
 
 from .elliptic import backbone_integrals_fast
 from .errors import CbrError, ConvergenceError, ParameterError
@@ -384,6 +386,91 @@ def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jaco
     return rows, J
 
 
+def _evaluate_batch(U_blocks, lengths_m, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench,
+                    jacobian: bool = True):
+    """:func:`_evaluate` of n subsegments at once: ``U_blocks`` (n, 14), ``lengths_m`` (n,) their primary
+    lengths (m), the same tubes and pitch radius (``geom``), ``turn_base`` (n, 4).  Returns rows (n, 16) and
+    J (n, 16, 14) (or None), equal to n calls of :func:`_evaluate` (tested); the n-subsegment segment
+    evaluates its subsegments through it (one numpy operation per term instead of n)."""
+    U = np.asarray(U_blocks, float)
+    n = U.shape[0]
+    gy, m = U[:, 4:8], U[:, 8:12]
+    alpha, delta = U[:, 12], U[:, 13]
+    gx, f, phi = _polar(U[:, 0:4], gy)
+    EI = geom.EI
+    r = geom.pitch_radius_m
+    res = _integrals(f, phi, m, alpha[:, None], EI[None, :], turn_base, jacobian)
+    I1, Ic, Is = res[:3]
+    cph, sph = gx / f, gy / f
+    intc, ints = cph * Ic + sph * Is, sph * Ic - cph * Is
+    k = np.sqrt(EI / 2.0)
+    di = delta[:, None] + BETA * np.arange(3)
+    cdi, sdi = np.cos(di), np.sin(di)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    ca_, sa_, cm1 = ca[:, None], sa[:, None], (ca - 1.0)[:, None]
+    fe, me = wrench.force_n, wrench.moment_nm
+    gxs, gys = gx[:, :3], gy[:, :3]
+    rows = np.empty((n, 16))
+    rows[:, 0] = fe[0] - gx.sum(axis=1)
+    rows[:, 1] = fe[1] - gy.sum(axis=1)
+    rows[:, 2] = me - m.sum(axis=1) + r * np.sum(cdi * (sa_ * gys - ca_ * gxs), axis=1)
+    rows[:, 3] = r * np.sum(sdi * (sa_ * gxs + cm1 * gys), axis=1)
+    cx, cy = k * intc, k * ints
+    rows[:, 4:10:2] = cx[:, 3:4] - cx[:, :3] - r * sa_ * cdi
+    rows[:, 5:10:2] = cy[:, 3:4] - cy[:, :3] - r * cdi * cm1
+    lengths = k * I1
+    rows[:, 10] = lengths[:, 3] - np.asarray(lengths_m, float)
+    rows[:, 11:14] = lengths[:, :3]
+    rows[:, 14], rows[:, 15] = cx[:, 3], cy[:, 3]
+    if not jacobian:
+        return rows, None
+    dI1, dIc, dIs = res[3:]
+    dintc = cph[..., None] * dIc + sph[..., None] * dIs
+    dints = sph[..., None] * dIc - cph[..., None] * dIs
+    dintc[..., 1] += -sph * Ic + cph * Is
+    dints[..., 1] += cph * Ic + sph * Is
+
+    def cart(d):
+        out = np.empty_like(d)
+        out[..., 0] = cph * d[..., 0] - sph / f * d[..., 1]
+        out[..., 1] = sph * d[..., 0] + cph / f * d[..., 1]
+        out[..., 2:] = d[..., 2:]
+        return out
+
+    kk = k[None, :, None]
+    dcx, dcy, dL = kk * cart(dintc), kk * cart(dints), kk * cart(dI1)
+    J = np.zeros((n, 16, 14))
+    J[:, 0, 0:4] = -1.0
+    J[:, 1, 4:8] = -1.0
+    J[:, 2, 8:12] = -1.0
+    J[:, 2, 0:3] = -r * cdi * ca_
+    J[:, 2, 4:7] = r * cdi * sa_
+    J[:, 2, _C_A] = r * np.sum(cdi * (ca_ * gys + sa_ * gxs), axis=1)
+    J[:, 2, _C_D] = -r * np.sum(sdi * (sa_ * gys - ca_ * gxs), axis=1)
+    J[:, 3, 0:3] = r * sdi * sa_
+    J[:, 3, 4:7] = r * sdi * cm1
+    J[:, 3, _C_A] = r * np.sum(sdi * (ca_ * gxs - sa_ * gys), axis=1)
+    J[:, 3, _C_D] = r * np.sum(cdi * (sa_ * gxs + cm1 * gys), axis=1)
+    for i in range(3):
+        rx, ry = 4 + 2 * i, 5 + 2 * i
+        for q, (cp, cs) in enumerate(((3, i), (7, 4 + i), (11, 8 + i))):
+            J[:, rx, cp] += dcx[:, 3, q]
+            J[:, ry, cp] += dcy[:, 3, q]
+            J[:, rx, cs] -= dcx[:, i, q]
+            J[:, ry, cs] -= dcy[:, i, q]
+        J[:, rx, _C_A] = dcx[:, 3, 3] - dcx[:, i, 3] - r * ca * cdi[:, i]
+        J[:, ry, _C_A] = dcy[:, 3, 3] - dcy[:, i, 3] + r * cdi[:, i] * sa
+        J[:, rx, _C_D] = r * sa * sdi[:, i]
+        J[:, ry, _C_D] = r * sdi[:, i] * (ca - 1.0)
+    for j in range(4):
+        for q, c in enumerate((j, 4 + j, 8 + j, _C_A)):
+            J[:, 10 if j == 3 else 11 + j, c] += dL[:, j, q]
+    for q, c in enumerate((3, 7, 11, _C_A)):
+        J[:, 14, c] = dcx[:, 3, q]
+        J[:, 15, c] = dcy[:, 3, q]
+    return rows, J
+
+
 # ---------------------------------------------------------------------------
 # Generic solver: Newton (square) or null-space SQP (one or more redundancies)
 # ---------------------------------------------------------------------------
@@ -501,6 +588,94 @@ def _chords(u, rows, geom) -> np.ndarray:
     return chords
 
 
+def _base_curvature_batch(U_blocks, rows, J, geom):
+    """:func:`_base_curvature` of n subsegments at once (rows (n, 16), J (n, 16, 14) from
+    :func:`_evaluate_batch`): M0 (n, 4), dM0 (n, 4, 14)."""
+    U = np.asarray(U_blocks, float)
+    n = U.shape[0]
+    alpha, delta = U[:, 12], U[:, 13]
+    r = geom.pitch_radius_m
+    cdi = np.cos(delta[:, None] + BETA * np.arange(3))
+    sdi = np.sin(delta[:, None] + BETA * np.arange(3))
+    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+    tip = rows[:, 14:16]
+    C = np.empty((n, 4, 2))
+    C[:, 3] = tip
+    C[:, :3, 0] = tip[:, 0:1] - rows[:, 4:10:2] - r * sa * cdi
+    C[:, :3, 1] = tip[:, 1:2] - rows[:, 5:10:2] - r * cdi * (ca - 1.0)
+    dC = np.empty((n, 4, 2, 14))
+    dC[:, 3] = J[:, 14:16]
+    for i in range(3):
+        dC[:, i] = J[:, 14:16] - J[:, 4 + 2 * i:6 + 2 * i]
+    dC[:, :3, 0, _C_A] -= r * ca * cdi
+    dC[:, :3, 1, _C_A] += r * cdi * sa
+    dC[:, :3, 0, _C_D] += r * sa * sdi
+    dC[:, :3, 1, _C_D] += r * sdi * (ca - 1.0)
+    gx, gy = U[:, 0:4], U[:, 4:8]
+    M0 = U[:, 8:12] + C[:, :, 0] * gy - C[:, :, 1] * gx
+    dM0 = gy[:, :, None] * dC[:, :, 0] - gx[:, :, None] * dC[:, :, 1]
+    j = np.arange(4)
+    dM0[:, j, 8 + j] += 1.0
+    dM0[:, j, 4 + j] += C[:, :, 0]
+    dM0[:, j, j] -= C[:, :, 1]
+    return M0, dM0
+
+
+#: From this many unknowns on, the SQP splits its Jacobian by an LU factorisation instead of a complete QR
+#: (the n-subsegment problems: 131 unknowns at n = 10, where one QR costs ~1 ms and the LU ~0.2 ms).
+LU_SPLIT_FROM = 40
+
+
+class _Split:
+    """The SQP's split of the scaled Jacobian Js (rows, cols), rows < cols: an orthonormal null-space basis
+    ``Z`` (cols, cols - rows), the minimum-norm step ``p`` with Js p = -c, and multipliers ``lam`` with
+    Js^T lam = g on the row space (least squares by QR; by LU the square part, equal at a KKT point).
+
+    Small problems use the complete QR of Js^T (the original, Table 5's path); large ones partial-pivoting
+    LU of Js^T, P Js^T = L U: the null space is P^T [-L1^-T l2^T; I] (orthonormalised), a particular step
+    P^T [L1^-T U^-T (-c); 0] less its null-space part."""
+
+    def __init__(self, Js: np.ndarray):
+        nrow, ncol = Js.shape
+        self.nrow = nrow
+        self.lu = ncol >= LU_SPLIT_FROM
+        if not self.lu:
+            Q, R = np.linalg.qr(Js.T, mode="complete")
+            self.Y, self.Z, self.R1 = Q[:, :nrow], Q[:, nrow:], R[:nrow]
+            return
+        lu, piv, info = _lapack.dgetrf(Js.T)
+        if info > 0:
+            raise np.linalg.LinAlgError("singular Jacobian")
+        perm = np.arange(ncol)
+        for i, j in enumerate(piv):  # LAPACK's row interchanges, in order
+            perm[i], perm[j] = perm[j], perm[i]
+        self.perm = perm
+        self.L1 = np.tril(lu[:nrow], -1) + np.eye(nrow)
+        self.l2 = lu[nrow:]  # (d, nrow)
+        self.U = np.triu(lu[:nrow])
+        Zp = np.vstack([-_solve_tri(self.L1, self.l2.T, trans="T", lower=True, unit_diagonal=True), np.eye(ncol - nrow)])
+        Z = np.empty_like(Zp)
+        Z[perm] = Zp
+        self.Z = np.linalg.qr(Z)[0]
+
+    def step(self, c: np.ndarray) -> np.ndarray:
+        """The minimum-norm p with Js p = -c."""
+        if not self.lu:
+            return -self.Y @ np.linalg.solve(self.R1.T, c)
+        v = _solve_tri(self.U, -c, trans="T")
+        y = np.zeros(len(self.perm))
+        y[:self.nrow] = _solve_tri(self.L1, v, trans="T", lower=True, unit_diagonal=True)
+        p = np.empty_like(y)
+        p[self.perm] = y
+        return p - self.Z @ (self.Z.T @ p)
+
+    def multipliers(self, g: np.ndarray) -> np.ndarray:
+        if not self.lu:
+            return np.linalg.solve(self.R1, self.Y.T @ g)
+        gp = g[self.perm][:self.nrow]
+        return _solve_tri(self.U, _solve_tri(self.L1, gp, lower=True, unit_diagonal=True))
+
+
 #: The constraint curvature of the SQP is measured by differences every this many iterations.
 _CURVATURE_EVERY = 3
 #: Below this scaled residual the iterations reuse the last Jacobian (chord Newton):
@@ -541,11 +716,11 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 opt = 0.0
             else:
                 if fresh:
-                    Q, R = np.linalg.qr(Js.T, mode="complete")
-                    Y, Z, R1 = Q[:, :nrow], Q[:, nrow:], R[:nrow]
-                p = -Y @ np.linalg.solve(R1.T, c)
+                    split = _Split(Js)
+                    Z = split.Z
+                p = split.step(c)
                 _, gyv, Hg = prob.objective(u)
-                lam = np.linalg.solve(R1, Y.T @ gyv)
+                lam = split.multipliers(gyv)
                 if fresh and HZ_old is not None and (it % _CURVATURE_EVERY != 1 or resid < LOADED_TOL):
                     # reuse the measured curvature, carried into the new null basis
                     HZ = HZ_old @ (Z_old.T @ Z)

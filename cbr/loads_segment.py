@@ -129,6 +129,7 @@ class _SegmentProblem:
                  drop_q_delta: bool = False):
         self.geom, self.n = geom, geom.n
         self.sub_geom = [geom.subsegment(t) for t in range(1, geom.n + 1)]
+        self._sub_lengths = np.array([g.length_m for g in self.sub_geom])
         self.turn_base = tuple(tuple(bool(v) for v in tb) for tb in turn_base)
         self.wrench, self.frame, self.target = wrench, frame, target
         self.target_value = np.atleast_1d(np.asarray(target_value, float))
@@ -162,12 +163,10 @@ class _SegmentProblem:
         blocks = np.empty((n, 14))
         blocks[:, :13] = np.reshape(U[:13 * n], (n, 13))
         blocks[:, 13] = delta
-        # one call of the backbone integrals for all 4 n backbones
-        ints = _L._integrals_batch(blocks, self.sub_geom[0].EI, self.turn_base, jacobian)
-        for t in range(n):
-            r, J = _L._evaluate(blocks[t], self.sub_geom[t], self.turn_base[t], zero, jacobian, integrals=ints[t])
-            loc_rows.append(r)
-            loc_J.append(J)
+        # every subsegment's rows in one batch (the same tubes and pitch radius; their own lengths)
+        R_all, J_all = _L._evaluate_batch(blocks, self._sub_lengths, self.sub_geom[0], self.turn_base, zero, jacobian)
+        loc_rows = list(R_all)
+        loc_J = list(J_all) if jacobian else [None] * n
         alphas = np.array([U[13 * t + 12] for t in range(n)])
         A = np.array([alphas[t + 1:].sum() for t in range(n)])  # SPS^(t) = Rz(-A_t) SPS^(n)
         # external force in base coordinates and its partials in the alphas
@@ -189,11 +188,13 @@ class _SegmentProblem:
 
         # chord of each primary in base coordinates
         Cb = [_rz(-A[t]) @ loc_rows[t][14:16] for t in range(n)]
+        alpha_cols = 13 * np.arange(n) + 12
         lever_d = np.zeros(N)  # partials of the lever-arm moment of cut t, accumulated over s < t
+        lever = 0.0  # lever-arm moment of cut t: sum over s < t of cross(Cb[s], fb)
+        dfb_any = bool(np.any(dfb))
         for t in range(n):
             r = loc_rows[t]
             fet = _rz(A[t]) @ fb
-            lever = sum((_cross(Cb[s], fb) for s in range(t)), 0.0)
             rows += [r[0] + fet[0], r[1] + fet[1], r[2] + me + lever]
             rows += list(r[4:11])
             if jacobian:
@@ -202,24 +203,26 @@ class _SegmentProblem:
                 blk[:, 13 * t:13 * t + 13] = J[[0, 1, 2, 4, 5, 6, 7, 8, 9, 10], :13]
                 blk[:, N - 1] = J[[0, 1, 2, 4, 5, 6, 7, 8, 9, 10], 13]
                 # external force in SPS^(t): d/d alpha_k via A_t (k > t) and via fb
-                for k in range(n):
-                    d = _rz(A[t]) @ dfb[:, k]
-                    if k > t:
-                        d = d + _drz(A[t]) @ fb
-                    blk[0, col(k, 12)] += d[0]
-                    blk[1, col(k, 12)] += d[1]
+                if dfb_any:
+                    d = _rz(A[t]) @ dfb  # (2, n)
+                    blk[0, alpha_cols] += d[0]
+                    blk[1, alpha_cols] += d[1]
+                if t + 1 < n:
+                    d = _drz(A[t]) @ fb
+                    blk[0, alpha_cols[t + 1:]] += d[0]
+                    blk[1, alpha_cols[t + 1:]] += d[1]
                 # lever arm: sum over s < t of d cross(Cb[s], fb)
                 blk[2] += lever_d
                 dC = _rz(-A[t]) @ loc_J[t][14:16]  # (2, 14) partials of Cb[t] in block t and delta
                 d_row = fb[1] * dC[0] - fb[0] * dC[1]
                 lever_d[13 * t:13 * t + 13] += d_row[:13]
                 lever_d[N - 1] += d_row[13]
-                ca_t = _cross(-_drz(-A[t]) @ loc_rows[t][14:16], fb)
-                for k in range(t + 1, n):  # A_t depends on alpha_k, k > t
-                    lever_d[col(k, 12)] += ca_t
-                for k in range(n):
-                    lever_d[col(k, 12)] += _cross(Cb[t], dfb[:, k])
+                if t + 1 < n:  # A_t depends on alpha_k, k > t
+                    lever_d[alpha_cols[t + 1:]] += _cross(-_drz(-A[t]) @ loc_rows[t][14:16], fb)
+                if dfb_any:
+                    lever_d[alpha_cols] += Cb[t][0] * dfb[1] - Cb[t][1] * dfb[0]
                 Jr.append(blk)
+            lever += _cross(Cb[t], fb)
         for t in range(1, n):  # sliding at the disk between t and t-1 (0-based t is the proximal one)
             a = float(U[13 * t + 12])
             ca, sa = math.cos(a), math.sin(a)
@@ -285,11 +288,11 @@ class _SegmentProblem:
         rows, J, loc_rows, loc_J = self.evaluate(U, jacobian)
         self.last = (U.copy(), self.turn_base, loc_rows)
         if jacobian and all(np.all(np.isfinite(r)) for r in loc_rows):
-            bc = []
-            for t in range(self.n):
-                u = np.concatenate([U[13 * t:13 * t + 13], [U[-1]]])
-                bc.append(_L._base_curvature(u, loc_rows[t], loc_J[t], self.sub_geom[t]))
-            self.base_curvature = bc
+            blocks = np.empty((self.n, 14))
+            blocks[:, :13] = np.reshape(U[:13 * self.n], (self.n, 13))
+            blocks[:, 13] = U[-1]
+            M0, dM0 = _L._base_curvature_batch(blocks, np.array(loc_rows), np.array(loc_J), self.sub_geom[0])
+            self.base_curvature = list(zip(M0, dM0))
         else:
             self.base_curvature = None
         c = rows / self.rs

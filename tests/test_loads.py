@@ -361,6 +361,46 @@ def test_segment_of_one_equals_the_subsegment_solve(unloaded, deflected):
     np.testing.assert_allclose(d.tip_position_base_m, deflected.tip_position_sps_m[:2], atol=1e-15)
 
 
+def test_batched_rows_equal_one_subsegment_at_a_time():
+    """loads._evaluate_batch (what the n-subsegment rows use) is loads._evaluate on each block: rows and
+    Jacobian, subsegments of different lengths, under a wrench, off the solution."""
+    G = SegmentGeometry((20e-3, 25e-3, 30e-3))
+    S = solve_segment(math.radians(20), math.radians(40), G, RES2)
+    U, turn = LS._u_segment(S)
+    U[:-1] *= 1.0 + 0.01 * np.sin(np.arange(len(U) - 1))
+    blocks = np.empty((3, 14))
+    blocks[:, :13] = U[:39].reshape(3, 13)
+    blocks[:, 13] = U[-1]
+    subs = [G.subsegment(t) for t in (1, 2, 3)]
+    w = PlanarWrench((0.3, -0.7), 0.004)
+    R, J = loads._evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w)
+    for t in range(3):
+        r, j = loads._evaluate(blocks[t], subs[t], turn[t], w)
+        np.testing.assert_allclose(R[t], r, rtol=1e-13, atol=1e-18)
+        np.testing.assert_allclose(J[t], j, rtol=1e-13, atol=1e-15)
+    R2, J2 = loads._evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w, jacobian=False)
+    assert J2 is None and np.array_equal(R2, R)
+
+
+@pytest.mark.parametrize("d", [1, 2])
+def test_lu_split_equals_the_qr_split(d, monkeypatch):
+    """The SQP's Jacobian split (loads._Split): by LU (large problems) as by the complete QR (small ones): the
+    same null space, minimum-norm step and (on the row space) multipliers, 130 rows, d redundancies."""
+    rng = np.random.default_rng(11 + d)
+    Js = rng.normal(size=(130, 130 + d))
+    c = rng.normal(size=130)
+    g = Js.T @ rng.normal(size=130)
+    lu = loads._Split(Js)
+    monkeypatch.setattr(loads, "LU_SPLIT_FROM", 10 ** 9)
+    qr = loads._Split(Js)
+    assert lu.lu and not qr.lu
+    np.testing.assert_allclose(lu.Z @ lu.Z.T, qr.Z @ qr.Z.T, atol=1e-13)
+    np.testing.assert_allclose(lu.Z.T @ lu.Z, np.eye(d), atol=1e-13)
+    np.testing.assert_allclose(lu.step(c), qr.step(c), atol=1e-12)
+    np.testing.assert_allclose(Js @ lu.step(c), -c, atol=1e-12)
+    np.testing.assert_allclose(lu.multipliers(g), qr.multipliers(g), atol=1e-12)
+
+
 @pytest.mark.parametrize("frame", LS.WRENCH_FRAMES)
 @pytest.mark.parametrize("target", ["lengths", "orientation", "position-exact"])
 def test_segment_jacobian_matches_central_differences(frame, target):
