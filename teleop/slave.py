@@ -567,7 +567,9 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
 
     for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
         node.declare(t)
-    node.declare(TOPIC_STATUS, drop=False)
+    # the periodic status may be dropped (a blocking publisher would let a slow subscriber, e.g. a viewer,
+    # stall the node's whole pipeline, commands included); the final one waits (Node.publish_reliable)
+    node.declare(TOPIC_STATUS)
     masters = node.inbox(TOPIC_MASTER, INBOX_CAPACITY)
     states = node.inbox(TOPIC_STATE, INBOX_CAPACITY)
     loads = node.inbox(TOPIC_LOAD, 64) if comp is not None else None
@@ -649,7 +651,8 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             ctl.prefetch()  # the next tick's kinematics, off the latency path
             loop.finished()  # work: everything this tick did
         body = _status_body(ctl, loop, invalid, node, final=True, comp=comp)
-        node.publish(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(), body))
+        node.publish_reliable(TOPIC_STATUS, msg.encode_status(seq["status"], time.monotonic_ns(), ctl.state.name.lower(),
+                                                              body))
         time.sleep(0.05)  # let the final status leave before the session closes
         body["published"] = dict(node.published)  # the returned counts include the final status itself
         return body

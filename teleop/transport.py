@@ -234,6 +234,15 @@ class Node:
         for tap in self.taps:
             tap(self.key(topic), payload)
 
+    def publish_reliable(self, topic: str, payload: bytes) -> None:
+        """Publish one message that waits for room rather than being dropped (a node's final status), outside
+        the declared publisher: zenoh's messages of one priority share a pipeline, so a blocking publisher
+        used in a loop would let one slow subscriber stall every other message of the node."""
+        self.session.put(self.key(topic), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.published[topic] = self.published.get(topic, 0) + 1
+        for tap in self.taps:
+            tap(self.key(topic), payload)
+
     def subscribe(self, topic: str, callback: Callable[[bytes, int], None]) -> None:
         """``callback(payload, t_receive_ns)`` from zenoh's thread for every sample on ``topic`` (may be a wildcard)."""
         def _cb(sample: zenoh.Sample) -> None:

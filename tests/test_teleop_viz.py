@@ -332,7 +332,8 @@ def test_session_goes_on_when_the_viz_process_is_killed(tmp_path):
     s = json.loads(summary.read_text())
     assert s["exit_codes"] and all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
     assert "viz" not in s["exit_codes"]
-    assert abs(s["loop_rate_hz"] - 1000.0) < 20.0
+    assert abs(s["loop_rate_hz"] - 1000.0) < 20.0, (s["loop_rate_hz"], s["loop"], s["period_error_us"], s["machine"]
+                                                    if "machine" in s else None)
     assert "following" in s["slave"]["states"]
     assert s["tracking_rms"]["samples"] > 1000
     assert s["viz"]["exit_code"] == -signal.SIGKILL
