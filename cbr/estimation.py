@@ -68,7 +68,7 @@ from .segment import rotation_bds_from_sps
 
 __all__ = ["WrenchEstimate", "WrenchEstimator", "ObservabilityError", "EstimationError", "COMPONENTS",
            "tau_of", "tau_sensitivity", "singular_values", "wrench_from_bds", "wrench_to_bds",
-           "DEFAULT_SIGMA_TAU_N", "DEFAULT_MAX_STD_N"]
+           "DEFAULT_SIGMA_TAU_N", "DEFAULT_MAX_STD_N", "PlaneForceFusion"]
 
 #: Wrench components in order: force along x_s, y_s (N), moment about z_s (N m).
 COMPONENTS = ("fx", "fy", "m")
@@ -412,3 +412,63 @@ class WrenchEstimator:
                                      est.unobservable_directions)
         self.last = est
         return est
+
+
+class PlaneForceFusion:
+    """The full tip force in BDS from in-plane estimates taken in different bending planes.
+
+    One estimate sees only the force's part in its bending plane (span of ``x_s = z_b`` and ``y_s``,
+    module docstring): ``y_k = P_k f`` with ``P_k`` the projector onto plane ``delta_k``.  As the plane
+    turns, the estimates of a slowly varying force see different parts of it; exponentially weighted
+    least squares over them (time constant ``time_constant_s``) gives ``f`` (3,) N, including the part
+    normal to the current plane that the current estimate cannot see.  A direction never seen stays at
+    zero (a small ridge, ``prior_weight`` samples' worth), so with one plane only this returns that
+    plane's estimate.  Used by the online compensation: the force is carried into the *commanded*
+    plane, and stays right while the measured one is stale.  Deterministic; no noise model beyond the
+    averaging (about ``1/sqrt(rate * time_constant_s)`` of one estimate's noise)."""
+
+    def __init__(self, time_constant_s: float = 0.3, prior_weight: float = 1e-3):
+        t = float(time_constant_s)
+        if not (math.isfinite(t) and t > 0.0):
+            raise ParameterError("time_constant_s", time_constant_s, "a finite time constant > 0 s")
+        w = float(prior_weight)
+        if not (math.isfinite(w) and w > 0.0):
+            raise ParameterError("prior_weight", prior_weight, "a finite weight > 0 (samples)")
+        self.time_constant_s, self.prior_weight = t, w
+        self.reset()
+
+    def reset(self) -> None:
+        self._A = np.zeros((3, 3))
+        self._b = np.zeros(3)
+        self._t: float | None = None
+        self.samples = 0
+
+    def update(self, force_in_plane_bds_n, delta_rad: float, t_s: float) -> None:
+        """Add one in-plane estimate (3,) N in BDS (``WrenchEstimate.force_bds_n``) of plane ``delta_rad``
+        taken at time ``t_s`` (s, monotonic)."""
+        y = _check_vec3("force_in_plane_bds_n", force_in_plane_bds_n, "a finite force (3,) N in BDS")
+        d, t = _finite_float("delta_rad", delta_rad), _finite_float("t_s", t_s)
+        R = rotation_bds_from_sps(d)
+        x, yv = R[:, 0], R[:, 1]
+        P = np.outer(x, x) + np.outer(yv, yv)
+        g = 1.0 if self._t is None else math.exp(-max(t - self._t, 0.0) / self.time_constant_s)
+        self._A = g * self._A + P
+        self._b = g * self._b + P @ y
+        self._t = t
+        self.samples += 1
+
+    def force_bds_n(self) -> np.ndarray:
+        """(3,) N: the fused force (zeros before the first estimate)."""
+        if self._t is None:
+            return np.zeros(3)
+        return np.linalg.solve(self._A + self.prior_weight * np.eye(3), self._b)
+
+
+def _finite_float(name: str, v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ParameterError(name, v, "a finite number") from None
+    if not math.isfinite(x):
+        raise ParameterError(name, v, "a finite number")
+    return x

@@ -49,7 +49,8 @@ import numpy as np
 from cbr.compensation import ActuationModel, CompensationResult, Compensator, COMPENSATION_TARGETS
 from cbr.compensation import rotate_plane
 from cbr.errors import CbrError, ParameterError
-from cbr.estimation import WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
+from cbr.segment import rotation_bds_from_sps
+from cbr.estimation import PlaneForceFusion, WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
 from cbr.params import SubsegmentGeometry
 
 from .shared import Pacer, SeqBlock, SpawnedWorker, worker_process_setup
@@ -59,6 +60,8 @@ __all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "off
            "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M"]
 
 COMPENSATOR_RATE_HZ = 100.0
+#: The force the restoration uses is fused over the bending planes of this long (s): OnlineCompensation.
+FUSE_S = 0.3
 #: Corrections beyond this (any secondary, m) are refused (held): a 0.5 N tip load needs about 30-130 um.
 MAX_CORRECTION_M = 1.0e-3
 
@@ -88,25 +91,41 @@ class OnlineCompensation:
 
     ``geometry``, ``kappa`` (the controller's calibration), ``target`` ('orientation' |
     'position'), ``sigma_tau_n`` (load-cell noise, N), ``components`` (estimated wrench
-    components; default the tip force, moment zero: a point load).
+    components; default the tip force, moment zero: a point load).  ``fuse_s``: with a force-only
+    estimate, the force carried into the commanded plane is the latest estimate's in-plane part plus,
+    normal to that plane, the part of the force fused over the planes of the last ``fuse_s`` seconds
+    (:class:`cbr.estimation.PlaneForceFusion`; None: the in-plane part alone).  The estimate cannot see
+    that normal part; it matters when the commanded plane has turned away from the estimate's (the
+    forces are late).  The in-plane part stays the latest (fusing it too lagged behind a contact force
+    that changes along the trajectory: 6x -> 1.7x offline).
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
-                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy")):
+                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), fuse_s: float | None = FUSE_S):
         self.geometry = geometry or SubsegmentGeometry()
         self.actuation = ActuationModel(self.geometry, kappa)
         self.estimator = WrenchEstimator(self.geometry, sigma_tau_n, components)
         self.compensator = Compensator(self.actuation, target)
+        self.fusion = PlaneForceFusion(fuse_s) if fuse_s is not None and "m" not in components else None
 
-    def step(self, q_cmd_m, q_applied_m, tau_measured_n) -> StepOutput:
+    def step(self, q_cmd_m, q_applied_m, tau_measured_n, t_s: float | None = None) -> StepOutput:
         """Correction for the uncompensated command ``q_cmd_m`` (3,) m from the applied command
-        ``q_applied_m`` (3,) m and the measured forces (3,) N.  Raises CbrError subclasses."""
+        ``q_applied_m`` (3,) m and the measured forces (3,) N, measured at ``t_s`` (s, monotonic;
+        default now).  Raises CbrError subclasses."""
         t0 = time.perf_counter()
         prev = self.compensator.prev
         bd = self.actuation.unloaded(q_cmd_m, prev.unloaded.solution if prev is not None else None)
         lengths = self.actuation.lengths(q_applied_m, near=bd)
         est = self.estimator.estimate(lengths, tau_measured_n)
-        res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
+        if self.fusion is None:
+            res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
+        else:
+            f_est = est.force_bds_n
+            self.fusion.update(f_est, est.state.delta_rad, time.monotonic() if t_s is None else t_s)
+            # the latest estimate's in-plane part, completed by the fused part normal to its plane
+            n = rotation_bds_from_sps(est.state.delta_rad)[:, 2]
+            w, _ = wrench_from_bds(f_est + n * float(n @ self.fusion.force_bds_n()), bd.delta_rad)
+            res = self.compensator.step(q_cmd_m, w, unloaded=bd)
         return StepOutput(est, res, time.perf_counter() - t0)
 
     def predict_deflection(self, q_cmd_m, estimate: WrenchEstimate) -> np.ndarray:
@@ -131,6 +150,8 @@ class OnlineCompensation:
     def reset(self) -> None:
         self.estimator.reset()
         self.compensator.reset()
+        if self.fusion is not None:
+            self.fusion.reset()
 
 
 @dataclass
@@ -215,9 +236,10 @@ class CompensatorThread(PeriodicThread):
 
 _IN, _OUT = 9, 20  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y, time, steps, errors, refused,
 #                   compute p50 (ms), wall per step p50 (ms), the q_cmd of delta_q, predicted deflection
-#: Every this many steps the worker also predicts the uncompensated deflection (for the viewer; one loaded
-#: solve, ~3 ms: 10 Hz at the default rate).
-PREDICT_EVERY_STEPS = 10
+#: Every this many steps the worker also predicts the uncompensated deflection (for the viewer; an unloaded
+#: and a loaded solve, 2.3 ms alone: 2 Hz at the default rate; at 10 Hz a loaded session's compensator
+#: managed about half its steps: 284-366 against 553 in 10 s).
+PREDICT_EVERY_STEPS = 50
 
 
 def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
@@ -378,7 +400,7 @@ def offline_trial(bends, load: TipLoad, target: str = "orientation", geometry: S
             euo.append(float(np.linalg.norm(rotvec_of(tu.rotation @ ref_R.T))))
             eup.append(float(np.linalg.norm(tu.position_m - ref_p)))
         try:
-            out = online.step(q_cmd, q_cmd + dq, tc.tau_measured_n)
+            out = online.step(q_cmd, q_cmd + dq, tc.tau_measured_n, t_s=k / 100.0)
         except CbrError as exc:
             errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
             continue

@@ -273,3 +273,36 @@ def test_compensator_process_gives_the_threads_correction():
     finally:
         cp.stop()
     assert not cp._proc.is_alive()
+
+
+def _stalled_trial(fuse_s, n=90, hold=(30, 20)):
+    """RMS orientation error (rad) without and with compensation when the measured forces go stale: in each
+    30 steps the last 20 reuse the forces (and applied q) of the step before the stall, as the plant's
+    truth does when it is starved of CPU, while the command goes on turning."""
+    B = _trajectory(n, theta0=25.0)
+    load = TL.ConstantForce((0.5, 0.0, 0.0))
+    tc_, tu_ = TL.LoadedTruth(GEOM, KAPPA, load, 0.01, 3), TL.LoadedTruth(GEOM, KAPPA, load, 0.0, 3)
+    online = TC.OnlineCompensation(GEOM, KAPPA, "orientation", 0.01, fuse_s=fuse_s)
+    dq, held, eo, euo = np.zeros(3), None, [], []
+    for k, b in enumerate(B):
+        q = TC.circular_q(b, GEOM, KAPPA)
+        tc, tu = tc_.solve(q + dq), tu_.solve(q)
+        if k >= 5:
+            eo.append(np.linalg.norm(TL.rotvec_of(tc.rotation @ tu.unloaded_rotation.T)))
+            euo.append(np.linalg.norm(TL.rotvec_of(tu.rotation @ tu.unloaded_rotation.T)))
+        if held is None or not (k > hold[0] and k % hold[0] >= hold[0] - hold[1]):
+            held = (q + dq, tc.tau_measured_n)
+        dq = online.step(q, held[0], held[1], t_s=k / 100.0).delta_q_m.copy()
+    rms = lambda v: math.sqrt(float(np.mean(np.square(v))))  # noqa: E731
+    return rms(euo), rms(eo)
+
+
+def test_fused_force_keeps_compensating_while_the_forces_are_stale():
+    """The force fused over the turning planes (cbr.estimation.PlaneForceFusion) carries the part the stale
+    estimate cannot see into the commanded plane: under 200 ms stalls it compensates >= 2x better than the
+    stale in-plane estimate alone (measured here: 45x against 19x; over 150 steps on a circle, 58x against
+    11x)."""
+    u0, plain = _stalled_trial(None)
+    u1, fused = _stalled_trial(TC.FUSE_S)
+    assert u0 == pytest.approx(u1)
+    assert u1 / fused >= 5.0 and plain >= 2.0 * fused, (u1 / fused, u0 / plain)

@@ -188,3 +188,55 @@ def test_bad_input_raises_parameter_errors(loaded):
         E.WrenchEstimator(GEOM, components=("fz",))
     with pytest.raises(cbr.ParameterError):
         E.WrenchEstimator(GEOM, sigma_tau_n=0.0)
+
+
+# ---------------------------------------------------------------------------
+# Fusing in-plane estimates of several bending planes into the full BDS force
+# ---------------------------------------------------------------------------
+
+def _in_plane(f_bds, delta):
+    """The part of a BDS force an estimate in plane delta sees (the planar model's wrench, back in BDS)."""
+    w, _ = E.wrench_from_bds(f_bds, delta)
+    return E.wrench_to_bds(w, delta)[0]
+
+
+def test_plane_fusion_recovers_the_full_force_as_the_plane_turns():
+    f = np.array([0.5, -0.2, 0.1])
+    fusion = E.PlaneForceFusion(time_constant_s=0.3)
+    assert np.array_equal(fusion.force_bds_n(), np.zeros(3))
+    for k in range(30):  # the plane turning 45 deg/s, 100 Hz
+        d = math.radians(15.0 + 45.0 * k / 100.0)
+        fusion.update(_in_plane(f, d), d, k / 100.0)
+    np.testing.assert_allclose(fusion.force_bds_n(), f, atol=1e-4)  # the ridge: 1e-3 of one sample
+    # the latest estimate alone misses the part normal to its plane; the fused force does not
+    d = math.radians(15.0 + 45.0 * 29 / 100.0)
+    assert np.linalg.norm(_in_plane(f, d) - f) > 0.05
+
+
+def test_plane_fusion_in_one_plane_is_that_planes_estimate_and_forgets_old_loads():
+    fusion = E.PlaneForceFusion(time_constant_s=0.1)
+    d = math.radians(40.0)
+    y = _in_plane(np.array([0.3, 0.4, -0.2]), d)
+    for k in range(20):
+        fusion.update(y, d, 0.01 * k)
+    np.testing.assert_allclose(fusion.force_bds_n(), y, rtol=1e-3, atol=1e-6)
+    y2 = _in_plane(np.array([-0.1, 0.2, 0.3]), d)
+    for k in range(20, 120):  # ten time constants later only the new load remains
+        fusion.update(y2, d, 0.01 * k)
+    np.testing.assert_allclose(fusion.force_bds_n(), y2, rtol=1e-3, atol=1e-4)
+    fusion.reset()
+    assert fusion.samples == 0 and not fusion.force_bds_n().any()
+
+
+def test_plane_fusion_bad_input():
+    with pytest.raises(cbr.ParameterError):
+        E.PlaneForceFusion(time_constant_s=0.0)
+    with pytest.raises(cbr.ParameterError):
+        E.PlaneForceFusion(prior_weight=float("nan"))
+    fusion = E.PlaneForceFusion()
+    with pytest.raises(cbr.ParameterError, match="force_in_plane_bds_n"):
+        fusion.update([0.0, float("inf"), 0.0], 0.1, 0.0)
+    with pytest.raises(cbr.ParameterError, match="delta_rad"):
+        fusion.update([0.0, 0.0, 0.0], float("nan"), 0.0)
+    with pytest.raises(cbr.ParameterError, match="t_s"):
+        fusion.update([0.0, 0.0, 0.0], 0.1, "x")
