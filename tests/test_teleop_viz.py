@@ -362,19 +362,29 @@ def test_viz_node_draws_what_zenoh_brings(tmp_path):
     try:
         assert f"viewer at http://127.0.0.1:{web}/static/" in p.stdout.readline()
         b = (math.radians(40) * 0.87, math.radians(40) * 0.5)
-        t_end = time.monotonic() + 11.0  # the page needs seconds to load and draw (software WebGL) on a busy machine
-        shot = None
-        i = 0
-        while time.monotonic() < t_end:
-            pub.publish(TOPIC_STATE, _state(i, b))
-            i += 1
-            if shot is None and i == 1500:  # 1.5 s of states, then the picture (Chromium runs beside)
-                shot = threading.Thread(target=chromium_screenshot,
-                                        args=(f"http://127.0.0.1:{web}/static/", str(tmp_path / "live.png")),
-                                        kwargs={"live": True, "budget_ms": 7000})
-                shot.start()
-            time.sleep(1e-3)
-        shot.join(90)
+        stop = threading.Event()
+
+        def publish() -> None:
+            i = 0
+            while not stop.is_set():
+                pub.publish(TOPIC_STATE, _state(i, b))
+                i += 1
+                time.sleep(1e-3)
+
+        feeder = threading.Thread(target=publish, daemon=True)
+        feeder.start()
+        try:
+            time.sleep(1.5)  # 1.5 s of states, then the picture (Chromium runs beside)
+            # the page needs seconds to load and draw (software WebGL); on a busy machine (late in a CI run)
+            # the first picture may still show the empty scene: one more try, the states still coming
+            for attempt in range(2):
+                chromium_screenshot(f"http://127.0.0.1:{web}/static/", str(tmp_path / "live.png"), live=True,
+                                    budget_ms=7000 + 5000 * attempt)
+                if magenta_pixels(mpimg.imread(str(tmp_path / "live.png"))[:, :, :3]) > 1000:
+                    break
+        finally:
+            stop.set()
+            feeder.join(5)
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=15)
     finally:
