@@ -107,6 +107,10 @@ class OnlineCompensation:
         self.estimator = WrenchEstimator(self.geometry, sigma_tau_n, components)
         self.compensator = Compensator(self.actuation, target)
         self.fusion = PlaneForceFusion(fuse_s) if fuse_s is not None and "m" not in components else None
+        self._measured_key = None  # the (applied q, forces) of the last estimate
+        self._estimate: WrenchEstimate | None = None
+        #: Estimates made (a step whose measurements repeat the last ones reuses its estimate).
+        self.estimates = 0
 
     def step(self, q_cmd_m, q_applied_m, tau_measured_n, t_s: float | None = None) -> StepOutput:
         """Correction for the uncompensated command ``q_cmd_m`` (3,) m from the applied command
@@ -115,13 +119,20 @@ class OnlineCompensation:
         t0 = time.perf_counter()
         prev = self.compensator.prev
         bd = self.actuation.unloaded(q_cmd_m, prev.unloaded.solution if prev is not None else None)
-        lengths = self.actuation.lengths(q_applied_m, near=bd)
-        est = self.estimator.estimate(lengths, tau_measured_n)
+        key = (tuple(float(v) for v in q_applied_m), tuple(float(v) for v in tau_measured_n))
+        fresh = key != self._measured_key or self._estimate is None
+        if fresh:  # new measurements (repeated ones, from a stalled plant, give the same estimate: skip it)
+            lengths = self.actuation.lengths(q_applied_m, near=bd)
+            self._estimate = self.estimator.estimate(lengths, tau_measured_n)
+            self._measured_key = key
+            self.estimates += 1
+        est = self._estimate
         if self.fusion is None:
             res = self.compensator.step(q_cmd_m, est.wrench, est.state.delta_rad, unloaded=bd)
         else:
             f_est = est.force_bds_n
-            self.fusion.update(f_est, est.state.delta_rad, time.monotonic() if t_s is None else t_s)
+            if fresh:
+                self.fusion.update(f_est, est.state.delta_rad, time.monotonic() if t_s is None else t_s)
             # the latest estimate's in-plane part, completed by the fused part normal to its plane
             n = rotation_bds_from_sps(est.state.delta_rad)[:, 2]
             w, _ = wrench_from_bds(f_est + n * float(n @ self.fusion.force_bds_n()), bd.delta_rad)
@@ -150,6 +161,7 @@ class OnlineCompensation:
     def reset(self) -> None:
         self.estimator.reset()
         self.compensator.reset()
+        self._measured_key, self._estimate = None, None
         if self.fusion is not None:
             self.fusion.reset()
 

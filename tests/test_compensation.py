@@ -306,3 +306,25 @@ def test_fused_force_keeps_compensating_while_the_forces_are_stale():
     u1, fused = _stalled_trial(TC.FUSE_S)
     assert u0 == pytest.approx(u1)
     assert u1 / fused >= 5.0 and plain >= 2.0 * fused, (u1 / fused, u0 / plain)
+
+
+def test_repeated_measurements_reuse_the_estimate():
+    """A plant whose truth stalls repeats its last forces and applied q: the step then skips the estimate (the
+    same inputs give the same estimate) and restores the new command with it; new measurements estimate again."""
+    truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=4)
+    online = TC.OnlineCompensation(GEOM, KAPPA, "orientation", 0.01)
+    q0 = TC.circular_q(_b(30, 15), GEOM, KAPPA)
+    s = truth.solve(q0)
+    first = online.step(q0, q0, s.tau_measured_n, t_s=0.0)
+    q1 = TC.circular_q(_b(30, 16), GEOM, KAPPA)
+    again = online.step(q1, q0, s.tau_measured_n, t_s=0.01)
+    assert online.estimates == 1 and again.estimate is first.estimate
+    # the correction of a compensator that estimated again from these measurements at q1: equal to what the
+    # lengths' common mode taken near another command changes (nanometres of a 15 um correction)
+    ref = TC.OnlineCompensation(GEOM, KAPPA, "orientation", 0.01)
+    ref.step(q0, q0, s.tau_measured_n, t_s=0.0)
+    ref._measured_key = None
+    np.testing.assert_allclose(again.delta_q_m, ref.step(q1, q0, s.tau_measured_n, t_s=0.01).delta_q_m, atol=1e-8)
+    s2 = truth.solve(q1)
+    online.step(q1, q1, s2.tau_measured_n, t_s=0.02)
+    assert online.estimates == 2
