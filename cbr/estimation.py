@@ -63,7 +63,7 @@ import numpy as np
 from . import loads as _L
 from .errors import CbrError, ConvergenceError, ParameterError
 from .loads import LoadedSubsegment, PlanarWrench
-from .params import SubsegmentGeometry
+from .params import SubsegmentGeometry, check_finite
 from .segment import rotation_bds_from_sps
 
 __all__ = ["WrenchEstimate", "WrenchEstimator", "ObservabilityError", "EstimationError", "COMPONENTS",
@@ -428,11 +428,11 @@ class PlaneForceFusion:
     averaging (about ``1/sqrt(rate * time_constant_s)`` of one estimate's noise)."""
 
     def __init__(self, time_constant_s: float = 0.3, prior_weight: float = 1e-3):
-        t = float(time_constant_s)
-        if not (math.isfinite(t) and t > 0.0):
+        t = check_finite("time_constant_s", time_constant_s, "a finite time constant > 0 s")
+        if t <= 0.0:
             raise ParameterError("time_constant_s", time_constant_s, "a finite time constant > 0 s")
-        w = float(prior_weight)
-        if not (math.isfinite(w) and w > 0.0):
+        w = check_finite("prior_weight", prior_weight, "a finite weight > 0 (samples)")
+        if w <= 0.0:
             raise ParameterError("prior_weight", prior_weight, "a finite weight > 0 (samples)")
         self.time_constant_s, self.prior_weight = t, w
         self.reset()
@@ -447,7 +447,7 @@ class PlaneForceFusion:
         """Add one in-plane estimate (3,) N in BDS (``WrenchEstimate.force_bds_n``) of plane ``delta_rad``
         taken at time ``t_s`` (s, monotonic)."""
         y = _check_vec3("force_in_plane_bds_n", force_in_plane_bds_n, "a finite force (3,) N in BDS")
-        d, t = _finite_float("delta_rad", delta_rad), _finite_float("t_s", t_s)
+        d, t = check_finite("delta_rad", delta_rad), check_finite("t_s", t_s)
         R = rotation_bds_from_sps(d)
         x, yv = R[:, 0], R[:, 1]
         P = np.outer(x, x) + np.outer(yv, yv)
@@ -463,12 +463,3 @@ class PlaneForceFusion:
             return np.zeros(3)
         return np.linalg.solve(self._A + self.prior_weight * np.eye(3), self._b)
 
-
-def _finite_float(name: str, v) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise ParameterError(name, v, "a finite number") from None
-    if not math.isfinite(x):
-        raise ParameterError(name, v, "a finite number")
-    return x

@@ -284,23 +284,10 @@ def _integrals(f, phi, m, alpha, EI, turn_base, jacobian: bool):
     return res if jacobian else res[:3]
 
 
-def _integrals_batch(U_blocks, EI, turn_base, jacobian: bool):
-    """backbone_integrals of several subsegments in one call: U_blocks (n, 14), turn_base (n, 4).
-
-    Returns a list of n tuples as :func:`backbone_integrals` returns them, for ``_evaluate(integrals=...)``.
-    """
-    U_blocks = np.asarray(U_blocks, float)
-    gx, f, phi = _polar(U_blocks[:, 0:4], U_blocks[:, 4:8])
-    res = _integrals(f, phi, U_blocks[:, 8:12], U_blocks[:, 12:13], EI[None, :], turn_base, jacobian)
-    return [tuple(v[t] for v in res) for t in range(U_blocks.shape[0])]
-
-
-def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jacobian: bool = True,
-              integrals=None):
+def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jacobian: bool = True):
     """All 16 rows (SI, unscaled, targets not subtracted) and their (16, 14) Jacobian.
 
     Returns (rows, J) or (rows, None); rows are NaN where a backbone is not real.
-    ``integrals``: the backbone integrals at u if already computed (:func:`_integrals_batch`).
     """
     u = np.asarray(u, float)
     gy, m = u[4:8], u[8:12]
@@ -308,10 +295,7 @@ def _evaluate(u, geom: SubsegmentGeometry, turn_base, wrench: PlanarWrench, jaco
     gx, f, phi = _polar(u[0:4], gy)
     EI = geom.EI
     r = geom.pitch_radius_m
-    if integrals is None:
-        res = _integrals(f, phi, m, alpha, EI, turn_base, jacobian)
-    else:
-        res = integrals
+    res = _integrals(f, phi, m, alpha, EI, turn_base, jacobian)
     I1, Ic, Is = res[:3]
     cph, sph = gx / f, gy / f
     intc, ints = cph * Ic + sph * Is, sph * Ic - cph * Is
@@ -391,7 +375,9 @@ def _evaluate_batch(U_blocks, lengths_m, geom: SubsegmentGeometry, turn_base, wr
     """:func:`_evaluate` of n subsegments at once: ``U_blocks`` (n, 14), ``lengths_m`` (n,) their primary
     lengths (m), the same tubes and pitch radius (``geom``), ``turn_base`` (n, 4).  Returns rows (n, 16) and
     J (n, 16, 14) (or None), equal to n calls of :func:`_evaluate` (tested); the n-subsegment segment
-    evaluates its subsegments through it (one numpy operation per term instead of n)."""
+    evaluates its subsegments through it (one numpy operation per term instead of n).  Kept beside
+    :func:`_evaluate` rather than under it: for one subsegment (the online loops) the batch costs 50 %
+    more (350 against 230 us with the Jacobian)."""
     U = np.asarray(U_blocks, float)
     n = U.shape[0]
     gy, m = U[:, 4:8], U[:, 8:12]

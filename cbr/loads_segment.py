@@ -159,12 +159,12 @@ class _SegmentProblem:
         N = 13 * n + 1
         delta = float(U[-1])
         zero = _L.PlanarWrench()
-        loc_rows, loc_J = [], []
         blocks = np.empty((n, 14))
         blocks[:, :13] = np.reshape(U[:13 * n], (n, 13))
         blocks[:, 13] = delta
         # every subsegment's rows in one batch (the same tubes and pitch radius; their own lengths)
         R_all, J_all = _L._evaluate_batch(blocks, self._sub_lengths, self.sub_geom[0], self.turn_base, zero, jacobian)
+        self._batch = (blocks, R_all, J_all)  # for residual()'s base curvatures
         loc_rows = list(R_all)
         loc_J = list(J_all) if jacobian else [None] * n
         alphas = np.array([U[13 * t + 12] for t in range(n)])
@@ -287,11 +287,9 @@ class _SegmentProblem:
             U[-1] = self.delta_fixed
         rows, J, loc_rows, loc_J = self.evaluate(U, jacobian)
         self.last = (U.copy(), self.turn_base, loc_rows)
-        if jacobian and all(np.all(np.isfinite(r)) for r in loc_rows):
-            blocks = np.empty((self.n, 14))
-            blocks[:, :13] = np.reshape(U[:13 * self.n], (self.n, 13))
-            blocks[:, 13] = U[-1]
-            M0, dM0 = _L._base_curvature_batch(blocks, np.array(loc_rows), np.array(loc_J), self.sub_geom[0])
+        blocks, R_all, J_all = self._batch
+        if jacobian and bool(np.all(np.isfinite(R_all))):
+            M0, dM0 = _L._base_curvature_batch(blocks, R_all, J_all, self.sub_geom[0])
             self.base_curvature = list(zip(M0, dM0))
         else:
             self.base_curvature = None

@@ -165,6 +165,13 @@ class WholeBodyRobot:
         arrays are preallocated and **overwritten by the next call**; copy them
         to keep them.
         """
+        T, J, nvb = self._pose, self._jac, self.nv_base
+        if self._fast:
+            bl = np.asarray(b, dtype=float).reshape(-1, 2).tolist()
+            p, R, J[:] = self.tip_pose_and_jacobian_lists(np.asarray(q_base, dtype=float), bl)
+            T[:3, :3] = R
+            T[:3, 3] = p
+            return T, J
         m, d, fid = self.model, self.data, self.base.attach_frame_id
         Ja = pin.computeFrameJacobian(m, d, q_base, fid, _LWA)  # also updates d.oMf[fid]
         oMf = d.oMf[fid]
@@ -175,15 +182,8 @@ class WholeBodyRobot:
         else:
             Rb = Ra @ self._R_attach_bds
             pb = pa + Ra @ self._p_attach_bds
-        if self._fast:
-            pt, Rt, Jc = self.continuum.tip_pose_and_jacobian_fast(b)
-            Rt = np.array(Rt)
-            Jc = np.array(Jc)
-            pt = np.array(pt)
-        else:
-            kin = self.continuum.kinematics(np.asarray(b, dtype=float).reshape(-1, 2))
-            Rt, pt, Jc = kin.tip_pose[:3, :3], kin.tip_pose[:3, 3], kin.jacobian
-        T, J, nvb = self._pose, self._jac, self.nv_base
+        kin = self.continuum.kinematics(np.asarray(b, dtype=float).reshape(-1, 2))
+        Rt, pt, Jc = kin.tip_pose[:3, :3], kin.tip_pose[:3, 3], kin.jacobian
         np.matmul(Rb, Rt, out=T[:3, :3])
         p = pb + Rb @ pt
         T[:3, 3] = p
@@ -197,7 +197,8 @@ class WholeBodyRobot:
 
     def tip_pose_and_jacobian_lists(self, q_base: np.ndarray, b_pairs) -> tuple[list, list, np.ndarray]:
         """Circular continuum only: ``(p (3,) m, R (3 rows of 3), J (6, nv))`` of the tip in the world,
-        p and R as plain floats, J a new array (same as :meth:`tip_pose_and_jacobian`).  ``q_base``
+        p and R as plain floats, J a new array (what :meth:`tip_pose_and_jacobian` returns for a circular
+        continuum).  ``q_base``
         (nq,) array, ``b_pairs`` K pairs of floats (rad).  For the 1 kHz controller: the chain is
         composed in plain floats (small-array calls cost ~1 us each)."""
         m, d, fid = self.model, self.data, self.base.attach_frame_id

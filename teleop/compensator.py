@@ -336,11 +336,6 @@ class CompensatorProcess(SpawnedWorker):
         _, o = self._sout.read()
         return (o[17], o[18], o[19])
 
-    def correction_age_s(self) -> float:
-        """Seconds since the latest correction was computed (inf before the first)."""
-        _, o = self._sout.read()
-        return time.monotonic() - o[8] if o[8] > 0.0 else math.inf
-
     def estimate_force(self) -> tuple[tuple[float, float, float], tuple[float, float]]:
         _, o = self._sout.read()
         return (o[3], o[4], o[5]), (o[6], o[7])

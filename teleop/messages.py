@@ -307,12 +307,18 @@ def encode_command(seq: int, t_send_ns: int, master_seq: int, master_t_send_ns: 
                                        master_t_send_ns, state, limit_flags, float(x), float(y), float(z), *qt, *vals)
 
 
-def decode_command(payload: bytes) -> JointCommand:
+def _variable_header(payload: bytes, kind: int, body: struct.Struct) -> Header:
+    """The header of a message of ``kind`` with ``body`` and then ``count`` doubles, size checked."""
     h = peek_header(payload)
-    _check_kind(h, MessageKind.COMMAND)
+    _check_kind(h, kind)
     if h.count > MAX_COUNT:
         raise DecodeError("size", f"count {h.count} beyond {MAX_COUNT}")
-    _check_size(payload, HEADER.size + _CMD_BODY.size + 8 * h.count)
+    _check_size(payload, HEADER.size + body.size + 8 * h.count)
+    return h
+
+
+def decode_command(payload: bytes) -> JointCommand:
+    h = _variable_header(payload, MessageKind.COMMAND, _CMD_BODY)
     mseq, mt, state, flags, x, y, z, qw, qx, qy, qz = _CMD_BODY.unpack_from(payload, HEADER.size)
     vals = struct.unpack_from(f"<{h.count}d", payload, HEADER.size + _CMD_BODY.size)
     p, qt = (x, y, z), (qw, qx, qy, qz)
@@ -346,11 +352,7 @@ def encode_state(seq: int, t_send_ns: int, command_seq: int, q_m: Sequence[float
 
 
 def decode_state(payload: bytes) -> PlantState:
-    h = peek_header(payload)
-    _check_kind(h, MessageKind.STATE)
-    if h.count > MAX_COUNT:
-        raise DecodeError("size", f"count {h.count} beyond {MAX_COUNT}")
-    _check_size(payload, HEADER.size + _STATE_BODY.size + 8 * h.count)
+    h = _variable_header(payload, MessageKind.STATE, _STATE_BODY)
     cseq, K, nb, x, y, z, qw, qx, qy, qz = _STATE_BODY.unpack_from(payload, HEADER.size)
     if K < 1 or h.count != 5 * K + nb:
         raise DecodeError("size", f"count {h.count} for {K} segments and {nb} base joints, expected 5K + {nb}")
@@ -409,11 +411,7 @@ def encode_load(seq: int, t_send_ns: int, command_seq: int, tip_position_m, tip_
 
 
 def decode_load(payload: bytes) -> LoadSample:
-    h = peek_header(payload)
-    _check_kind(h, MessageKind.LOAD)
-    if h.count > MAX_COUNT:
-        raise DecodeError("size", f"count {h.count} beyond {MAX_COUNT}")
-    _check_size(payload, HEADER.size + _LOAD_BODY.size + 8 * h.count)
+    h = _variable_header(payload, MessageKind.LOAD, _LOAD_BODY)
     if h.count < 9 or (h.count - 3) % 6:
         raise DecodeError("size", f"count {h.count}: expected 6K + 3 (K >= 1)")
     b = _LOAD_BODY.unpack_from(payload, HEADER.size)

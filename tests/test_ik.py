@@ -390,8 +390,7 @@ def test_fast_path_gives_way_near_a_limit():
     near_joint = q.copy()
     near_joint[0] = robot.base.upper_position_limit_v[0] - 1e-7
     for qq, bb in ((q, near_bend), (near_joint, b)):
-        if ik.violations(qq, bb):
-            continue  # the bend may violate a stroke first: that configuration is not a valid start
+        assert not ik.violations(qq, bb)  # a valid start, within one step of the limit
         before = ik.fast_steps
         T = _random_target(robot, qq, bb, rng, 1e-3, 1e-2)
         st = ik.step(qq, bb, T)
