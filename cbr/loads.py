@@ -470,6 +470,10 @@ class _Problem:
     cols: tuple  #: free column indices
     targets: np.ndarray  #: (len(rows),) SI values subtracted from the rows
     resolution: Resolution | None = None  #: objective of Eq. (23), or None (square problem)
+    #: The last row and last column are a shot: the column (alpha) is moved until the row
+    #: meets its target, the other rows and the optimality of Eq. (23) being taken at fixed
+    #: column (the paper's position restoration, solved in one loop; see _shot_step).
+    shoot: bool = False
 
     def __post_init__(self):
         rs, cs = _scales(self.geom)
@@ -669,6 +673,44 @@ _CURVATURE_EVERY = 3
 CHORD_BELOW = 1e-5
 
 
+class _Shot:
+    """The border of a shooting problem (``_Problem.shoot``) for the null-space SQP.
+
+    Unknowns (u, a), rows c(u, a) = 0 and t(u, a) = 0, with u optimal for Eq. (23) at fixed a:
+    Z^T grad f = 0, Z the null space of dc/du.  One Newton step on this square system
+    is the SQP step at fixed a, du0 = p0 + Z h0, plus a times the change of that step with a,
+    dua = pa + Z ha (dc/du pa = -dc/da; ha from the reduced Hessian and the mixed curvature
+    Ha = -(d/da dc/du)^T lam, one difference of the analytic Jacobian along a); the t row then
+    decides da.  Its fixed point is the paper's shooting on alpha (T_py) with an Eq. (23)
+    solve at every trial alpha, converged at the cost of one solve."""
+
+    def __init__(self, prob: _Problem):
+        self.prob = prob
+        self.Ha = None
+
+    def border(self, c, Js):
+        """(inner residual, inner Jacobian); keeps the shot row, column and corner."""
+        self.ct, self.gt, self.tat, self.Ja = float(c[-1]), Js[-1, :-1], float(Js[-1, -1]), Js[:-1, -1]
+        return c[:-1], Js[:-1, :-1]
+
+    def measure(self, u, J_in, lam) -> None:
+        du = np.zeros_like(u)
+        du[self.prob.ci[-1]] = _FD_STEP * self.prob.cs[-1]
+        _, Js_eps = self.prob.residual(u + du)
+        if Js_eps is not None:
+            self.Ha = -(Js_eps[:-1, :-1] - J_in).T @ lam / _FD_STEP
+        elif self.Ha is None:
+            self.Ha = np.zeros(J_in.shape[1])
+
+    def step(self, split: "_Split", step0, V, w, HZ) -> np.ndarray:
+        pa = split.step(self.Ja)
+        Z = split.Z
+        ha = -V @ ((V.T @ (HZ.T @ pa + Z.T @ self.Ha)) / w)
+        dua = pa + Z @ ha
+        da = -(self.ct + self.gt @ step0) / (self.gt @ dua + self.tat)
+        return np.concatenate([step0 + da * dua, [da]])
+
+
 def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     """Solve prob from u0; returns (u, iterations, residual, multipliers or None). Raises ConvergenceError.
 
@@ -680,6 +722,7 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     """
     u = np.array(u0, float)
     ci, cs = prob.ci, prob.cs
+    shot = _Shot(prob) if prob.shoot else None
     c, Js = prob.residual(u)
     if c is None:
         raise ConvergenceError("initial point outside the domain of real backbones", float("nan"), 0, float(u[12]))
@@ -701,11 +744,14 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 step = np.linalg.solve(Js, -c)
                 opt = 0.0
             else:
+                c_in, J_in = (c, Js) if shot is None else shot.border(c, Js)
                 if fresh:
-                    split = _Split(Js)
+                    split = _Split(J_in)
                     Z = split.Z
-                p = split.step(c)
+                p = split.step(c_in)
                 _, gyv, Hg = prob.objective(u)
+                if shot is not None:  # the shot column does not enter Eq. (23)
+                    gyv, Hg = gyv[:-1], Hg[:-1, :-1]
                 lam = split.multipliers(gyv)
                 if fresh and HZ_old is not None and (it % _CURVATURE_EVERY != 1 or resid < LOADED_TOL):
                     # reuse the measured curvature, carried into the new null basis
@@ -719,7 +765,7 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                     HZ = Hg @ Z
                     for col in range(d):
                         du = np.zeros_like(u)
-                        du[ci] = _FD_STEP * Z[:, col] * cs
+                        du[ci[:len(Z)]] = _FD_STEP * Z[:, col] * cs[:len(Z)]
                         _, Js_eps = prob.residual(u + du)
                         if Js_eps is None:
                             _, Js_eps = prob.residual(u - du)
@@ -727,7 +773,10 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                         else:
                             sgn = 1.0
                         if Js_eps is not None:
-                            HZ[:, col] -= sgn * (Js_eps - Js).T @ lam / _FD_STEP
+                            J_eps = Js_eps if shot is None else Js_eps[:-1, :-1]
+                            HZ[:, col] -= sgn * (J_eps - J_in).T @ lam / _FD_STEP
+                    if shot is not None:
+                        shot.measure(u, J_in, lam)
                     Hr = Z.T @ HZ
                     Hr = 0.5 * (Hr + Hr.T)
                     w, V = np.linalg.eigh(Hr)
@@ -737,6 +786,8 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 opt = float(np.abs(rg).max()) / max(1.0, float(np.abs(gyv).max()))
                 h = -V @ ((V.T @ (rg + HZ.T @ p)) / w)
                 step = p + Z @ h
+                if shot is not None:
+                    step = shot.step(split, step, V, w, HZ)
         except np.linalg.LinAlgError:
             raise ConvergenceError("singular Jacobian of the loaded problem", resid, it, float(u[12])) from None
         if opt < OPTIMALITY_TOL and (
@@ -1047,33 +1098,13 @@ def restore(alpha_rad: float, delta_rad: float, wrench: PlanarWrench, geometry: 
 
         prob, u, it, resid, lam = _continuation(make, u0, wrench)
         return _build(prob, u, it, resid)
-    return _shoot_ty(s0, u0, tip0[1], wrench, geom, res, turn)
+    # the paper's Eq. (41): alpha shot until T_py is restored, the loads from Eq. (23) at that alpha
+    rows = _R_EQ + (_R_QD,) + _R_COMP + (_R_LP,) + (_R_TY,)
+    targets = np.zeros(len(rows))
+    targets[-1] = tip0[1]
 
+    def make(s):
+        return _Problem(geom, turn, wrench.scaled(s), rows, tuple(range(13)), targets, res, shoot=True)
 
-#: Shooting on alpha for the paper's position restoration: |T_py - target| / L below this.
-SHOOT_TOL = 1e-13
-
-
-def _shoot_ty(s0, u0, ty_target, wrench, geom, res, turn) -> LoadedSubsegment:
-    """Secant iteration on alpha: T_py(alpha) = ty_target, the loads at each alpha from Eq. (23)."""
-    L = geom.length_m
-    a0 = s0.alpha_rad
-    prob, u, it_total, resid, lam = _restore_at_alpha(a0, s0, u0, wrench, geom, res, turn)
-    g0 = (_evaluate(u, geom, turn, prob.wrench, False)[0][_R_TY] - ty_target) / L
-    # first step from the circular estimate dT_py/dalpha ~ -(chord/2) cos(alpha/2)
-    a1 = a0 + g0 * L / (0.5 * float(s0.chord_m[3]) * math.cos(0.5 * a0))
-    a_prev, g_prev, u_prev = a0, g0, u
-    a_cur = a1
-    for k in range(40):
-        prob, u_cur, it, resid, lam = _restore_at_alpha(a_cur, s0, u_prev, wrench, geom, res, turn)
-        it_total += it
-        g_cur = (_evaluate(u_cur, geom, turn, prob.wrench, False)[0][_R_TY] - ty_target) / L
-        if abs(g_cur) < SHOOT_TOL:
-            return _build(prob, u_cur, it_total, max(resid, abs(g_cur)), lam)
-        if g_cur == g_prev:
-            break
-        a_next = a_cur - g_cur * (a_cur - a_prev) / (g_cur - g_prev)
-        a_prev, g_prev, u_prev = a_cur, g_cur, u_cur
-        a_cur = a_next
-    raise ConvergenceError("position restoration (shooting on alpha for T_py) did not converge",
-                           abs(g_cur), it_total, a_cur)
+    prob, u, it, resid, lam = _continuation(make, u0, wrench)
+    return _build(prob, u, it, resid, lam)

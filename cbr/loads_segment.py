@@ -124,6 +124,8 @@ def _tip(subs) -> np.ndarray:
 class _SegmentProblem:
     """The rows above for given active row groups; the interface of :class:`cbr.loads._Problem`."""
 
+    shoot = False  #: no shooting row (the paper's position variant is for one subsegment)
+
     def __init__(self, geom: SegmentGeometry, turn_base, wrench: _L.PlanarWrench, frame: str, target: str,
                  target_value, free_delta: bool, resolution: Resolution | None = None, delta_fixed=None,
                  drop_q_delta: bool = False):

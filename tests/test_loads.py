@@ -144,6 +144,33 @@ def test_table5_position_restored_paper_variant(unloaded):
     assert got[1] - TABLE5["position"][1] > 0.01  # T_px stays off: the printed 28.619 is not this variant's
 
 
+@pytest.mark.parametrize("alpha_deg, force_n", [(30.0, (0.0, -0.5)), (50.0, (0.3, -0.2)), (12.0, (-0.2, 0.4))])
+def test_position_paper_variant_is_the_nested_shooting(alpha_deg, force_n):
+    """The one-loop solve (alpha as a shot column) is the paper's nested definition: alpha found by
+    a root finder on T_py(alpha) - T_py0, the loads at every trial alpha from the fixed-alpha Eq. (23)."""
+    from scipy.optimize import brentq
+
+    s0 = cbr.solve_subsegment(math.radians(alpha_deg), math.radians(15.0), GEOM, RES2)
+    w = PlanarWrench(force_n, 0.0)
+    sol = loads.restore(s0.alpha_rad, s0.delta_rad, w, GEOM, RES2, "position", unloaded=s0)
+    turn = tuple(bool(v) for v in s0.turning)
+    u0 = loads._u_from_unloaded(s0)
+
+    def inner(alpha):
+        prob, u, *_ = loads._restore_at_alpha(alpha, s0, u0, w, GEOM, RES2, turn)
+        return prob, u
+
+    def ty_off(alpha):
+        prob, u = inner(alpha)
+        return loads._evaluate(u, GEOM, prob.turn_base, w, False)[0][15] - s0.tip_position_sps_m[1]
+
+    a = brentq(ty_off, sol.alpha_rad - 0.05, sol.alpha_rad + 0.05, xtol=1e-15, rtol=1e-15)
+    assert abs(a - sol.alpha_rad) < 1e-10
+    _, u = inner(a)
+    np.testing.assert_allclose(sol.as_vector()[:12], u[:12], rtol=1e-7, atol=1e-9 * np.abs(u[:12]).max())
+    assert abs(sol.tip_position_sps_m[1] - s0.tip_position_sps_m[1]) / GEOM.length_m < 1e-12
+
+
 def test_position_exact_restores_both_coordinates(unloaded):
     sol = loads.restore(math.radians(30), math.radians(15), LOAD, GEOM, RES2, "position-exact", unloaded=unloaded)
     np.testing.assert_allclose(sol.tip_position_sps_m, unloaded.tip_position_sps_m, atol=1e-13)
