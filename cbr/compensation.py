@@ -284,6 +284,11 @@ def rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarW
     return PlanarWrench((w.force_n[0], fy_to), m_to)
 
 
+def _wrap(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _check3(name, v) -> np.ndarray:
     a = np.asarray(v, float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -348,12 +353,7 @@ def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 
     """Newton for a square :class:`_TargetProblem` from a valid point: chord iterations (the last
     Jacobian's inverse) below ``_CHORD_BELOW``, step halving where a backbone is not real, the
     turning-point flags predicted along each step.  Returns (u, iterations, residual, None)."""
-    def residual(u, jac=True):
-        try:
-            return prob.residual(u, jac)
-        except ZeroDivisionError:  # a turning point exactly on a base: see cbr.estimation._residual
-            prob.base_curvature = None
-            return None, None
+    residual = prob.residual
 
     u = np.array(u0, float)
     c, Js = residual(u)
@@ -383,6 +383,12 @@ def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 
                     break
                 chord = False
             c_new, Js_new = residual(u_new)
+            if c_new is None:  # a base fold? (cbr.loads.fold_candidates)
+                for u_f, prob.turn_base in _L.fold_candidates(prob, u, u_new, bc):
+                    c_new, Js_new = residual(u_f)
+                    if c_new is not None:
+                        u_new = u_f
+                        break
             if c_new is not None and float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8):
                 break
             prob.base_curvature, prob.turn_base = bc, turn
@@ -465,6 +471,9 @@ class Compensator:
         for warm in ((True, False) if prev is not None else (False,)):
             if warm:
                 u0, turn = prev.restored.as_vector(), prev.restored.turn_base
+                # the plane held at the command's delta: the previous one taken next to it (the unloaded
+                # solve wraps delta into [-pi, pi); a 2 pi jump made the warm start useless)
+                u0[_L._C_D] = bd.delta_rad + _wrap(u0[_L._C_D] - bd.delta_rad)
             else:
                 u0, turn = _L._u_from_unloaded(bd.solution), tuple(bool(v) for v in bd.solution.turning)
             try:
@@ -477,16 +486,13 @@ class Compensator:
                 else:
                     prob, u, it, resid, lam = _L._continuation(lambda sc: self._problem(bd, wrench.scaled(sc), turn),
                                                                u0, wrench)
-                if float(np.abs(u[[_L._C_A, _L._C_D]] - u0[[_L._C_A, _L._C_D]]).max()) > _L.MAX_ANGLE_STEP_RAD:
+                if _L.angle_step_rad(u, u0) > _L.MAX_ANGLE_STEP_RAD:
                     err = ConvergenceError("restoration jumped to another branch", resid, it, float(u[_L._C_A]))
                     continue
                 return _L._build(prob, u, it, resid, lam), warm
-            except (ConvergenceError, ZeroDivisionError) as exc:  # ZeroDivisionError: see cbr.estimation._residual
+            except ConvergenceError as exc:
                 err = exc
-        if isinstance(err, ConvergenceError):
-            raise err
-        raise ConvergenceError("restoration met a singular partial (turning point on a base)",
-                               math.nan, 0, bd.alpha_rad) from err
+        raise err
 
     def step(self, q_cmd_m, wrench: PlanarWrench, wrench_delta_rad: float | None = None,
              unloaded: "Bend | None" = None) -> CompensationResult:

@@ -219,16 +219,8 @@ def _model_problem(geom: SubsegmentGeometry, turn, wrench: PlanarWrench, lengths
 
 
 def _residual(prob, u, jacobian: bool = True):
-    """prob.residual(u), a point where a partial is singular counted as outside the domain.
-
-    (cbr.elliptic's plain-float path divides by sqrt(D(0)) = 0 when a backbone's turning point
-    sits exactly on its base; the numpy path gives inf there, which the solvers reject.)
-    """
-    try:
-        return prob.residual(u, jacobian)
-    except ZeroDivisionError:
-        prob.base_curvature = None
-        return None, None
+    """prob.residual(u) (a point outside the domain of real backbones gives (None, None))."""
+    return prob.residual(u, jacobian)
 
 
 def _linearise(prob, c, Js, Jinv=None):
@@ -377,6 +369,12 @@ class WrenchEstimator:
                         break
                     chord = False
                 c_new, Js_new = _residual(prob, u_new)
+                if c_new is None:  # a base fold? (cbr.loads.fold_candidates)
+                    for u_f, prob.turn_base in _L.fold_candidates(prob, u, u_new, bc_now):
+                        c_new, Js_new = _residual(prob, u_f)
+                        if c_new is not None:
+                            u_new = u_f
+                            break
                 if c_new is not None:
                     break
                 prob.base_curvature, prob.turn_base = bc_now, turn_now

@@ -58,6 +58,7 @@ __all__ = [
     "buckling_limit_n",
     "TARGETS",
     "LOADED_TOL",
+    "KINK_TOL",
     "BUCKLING_MARGIN",
 ]
 
@@ -65,6 +66,14 @@ __all__ = [
 LOADED_TOL = 1e-12
 #: A solve whose residual stops decreasing below this (ill-conditioned Jacobian) is converged.
 ROUNDING_TOL = 1e-10
+#: A solve that stalls with a backbone's end-disk moment ~0 is converged once its scaled residual is
+#: below this (1e-6 of the row scales: 30 nm in a 30 mm length, 1e-6 of EI / L^2 in a force).  With
+#: |m| below ~1e-7 of the other moments the turning angle of the Table 2 integrals meets alpha, and
+#: rows and partials lose their digits to cancellation (NaN from ~1e-8): Newton stalls there at ~1e-7
+#: though the shape is smooth through m = 0 (tested against an ODE integration).
+KINK_TOL = 1e-6
+#: "~0": below this fraction of the subsegment's largest end-disk moment.
+KINK_MOMENT_FRACTION = 1e-4
 #: Tolerance on the reduced gradient of Eq. (23) relative to its full gradient (restoration).
 OPTIMALITY_TOL = 1e-11
 #: A compressed backbone may carry at most this fraction of its clamped-clamped Euler load.
@@ -279,8 +288,17 @@ def _polar(gx, gy):
 
 
 def _integrals(f, phi, m, alpha, EI, turn_base, jacobian: bool):
-    """Table 2 integrals (and partials) on the plain-float path (cbr.elliptic.backbone_integrals_fast)."""
-    res = backbone_integrals_fast(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool))
+    """Table 2 integrals (and partials) on the plain-float path (cbr.elliptic.backbone_integrals_fast).
+
+    A backbone whose turning point sits exactly on its base makes that path divide by sqrt(D(0)) = 0
+    (the numpy path gives inf there): the point counts as outside the domain (NaN rows), so that the
+    solvers' line searches step back from it instead of failing the solve."""
+    try:
+        res = backbone_integrals_fast(f, phi, m, alpha, EI, turn_base=np.asarray(turn_base, bool))
+    except ZeroDivisionError:
+        shape = np.broadcast(f, phi, m, alpha, EI).shape
+        nan, dnan = np.full(shape, np.nan), np.full(shape + (4,), np.nan)
+        res = (nan, nan, nan, dnan, dnan, dnan)
     return res if jacobian else res[:3]
 
 
@@ -666,6 +684,11 @@ class _Split:
         return _solve_tri(self.U, _solve_tri(self.L1, gp, lower=True, unit_diagonal=True))
 
 
+#: A backbone whose base curvature is below this fraction of the subsegment's largest is near a fold
+#: (its turning point near the base): its steps get a second-order correction (see _onto_folds).
+_FOLD_CURVATURE_FRACTION = 0.2
+#: ... and on it below this fraction.
+_ON_FOLD_FRACTION = 1e-4
 #: The constraint curvature of the SQP is measured by differences every this many iterations.
 _CURVATURE_EVERY = 3
 #: Below this scaled residual the iterations reuse the last Jacobian (chord Newton):
@@ -813,6 +836,12 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                     break
                 chord = False
             c_new, Js_new = prob.residual(u_new)
+            if c_new is None:  # out of the domain by a fold? the step bent back onto it
+                for u_f, prob.turn_base in fold_candidates(prob, u, u_new, bc_now):
+                    c_new, Js_new = prob.residual(u_f)
+                    if c_new is not None:
+                        u_new = u_f
+                        break
             if c_new is not None and (float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8) or t < 1e-3):
                 break
             t *= 0.5
@@ -823,8 +852,90 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
         resid = float(np.abs(c).max())
         history.append(resid)
         if it > _STALL_ITER and resid > ROUNDING_TOL and resid > 0.1 * history[-_STALL_ITER - 1]:
+            if resid < KINK_TOL and opt < OPTIMALITY_TOL and _tip_moment_vanishes(u):
+                return u, it, resid, lam
             raise ConvergenceError("loaded subsegment solve stalled", resid, it, float(u[12]))
     raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
+
+
+def fold_candidates(prob: "_Problem", u, u_new, base_curvature) -> list:
+    """For a Newton trial point ``u_new`` (from ``u``, where the base curvatures and their partials were
+    ``base_curvature``) that left the domain of real backbones: points moved back onto it for the
+    backbones near a base fold, with their flags, as a list of ``(u_new, turn_base)`` to try in order
+    (empty when no backbone is near a fold): the predicted side of each fold, then, for a backbone on
+    its fold, the other side too (a turning point cannot move into a backbone that is not inflectional).
+    The solvers' line searches (here, cbr.estimation, cbr.compensation) try them before halving the
+    step; see :func:`_onto_folds`."""
+    folds = _near_folds(prob, base_curvature)
+    if not folds:
+        return []
+    M0, dM0 = base_curvature
+    on_fold = _ON_FOLD_FRACTION * float(np.abs(M0).max())
+    on = tuple(j for j in folds if abs(M0[j]) <= on_fold)
+    # not those the step takes away from their fold (the domain was left elsewhere then)
+    folds = tuple(j for j in folds if j in on or (M0[j] + dM0[j] @ (u_new - u)) * M0[j] < M0[j] * M0[j])
+    out = []
+    for flip in ((), on) if on else ((),):
+        if folds:
+            u2, flags = _onto_folds(prob, u, u_new, base_curvature, folds, flip)
+            out.append((u2, tuple(flags.get(k, v) for k, v in enumerate(prob.turn_base))))
+    return out
+
+
+def _near_folds(prob, base_curvature) -> tuple:
+    """Backbones of a one-subsegment problem whose base curvature is below _FOLD_CURVATURE_FRACTION of
+    the largest: near the fold where their turning point passes the base (see :func:`_onto_folds`)."""
+    if base_curvature is None or not isinstance(prob, _Problem):
+        return ()
+    M0 = np.abs(np.asarray(base_curvature[0], float))
+    if not np.all(np.isfinite(M0)):
+        return ()
+    return tuple(int(j) for j in np.flatnonzero(M0 <= _FOLD_CURVATURE_FRACTION * float(M0.max())))
+
+
+def _onto_folds(prob: "_Problem", u, u_new, base_curvature, folds, flip=()) -> tuple:
+    """A second-order correction of the step u -> u_new for backbones near a base fold.
+
+    A backbone's base curvature is M0 = +-sqrt(P(u)) with the smooth
+    P = m^2 + 2 EI (g_x (cos alpha - 1) - g_y sin alpha) (= 2 EI D(0), cbr.elliptic): the rows carry
+    sqrt(P), so Newton's straight step, linear in M0, lands where P < 0 (no real backbone) as M0 goes
+    through zero, and the line search then creeps towards the fold.  The step predicts the new M0
+    linearly (w); the point is moved along grad P (Gauss-Newton, in the scaled free unknowns) until
+    P(u_new) = w^2, and the flag follows the sign of w (of -w for the backbones in ``flip``).
+    Returns (u_new, {backbone: flag})."""
+    M0, dM0 = base_curvature
+    w = {j: float(M0[j] + dM0[j] @ (u_new - u)) * (-1.0 if j in flip else 1.0) for j in folds}
+    EI = prob.geom.EI
+    ci, cs = prob.ci, prob.cs
+    u_new = np.array(u_new, float)
+    for _ in range(2):
+        gx, gy, m, a = u_new[0:4], u_new[4:8], u_new[8:12], float(u_new[_C_A])
+        ca, sa = math.cos(a), math.sin(a)
+        G = np.zeros((len(folds), 14))
+        r = np.zeros(len(folds))
+        for k, j in enumerate(folds):
+            P = m[j] * m[j] + 2.0 * EI[j] * (gx[j] * (ca - 1.0) - gy[j] * sa)
+            r[k] = w[j] * w[j] - P
+            G[k, j] = 2.0 * EI[j] * (ca - 1.0)
+            G[k, 4 + j] = -2.0 * EI[j] * sa
+            G[k, 8 + j] = 2.0 * m[j]
+            G[k, _C_A] = 2.0 * EI[j] * (-gx[j] * sa - gy[j] * ca)
+        Gs = G[:, ci] * cs[None, :]
+        try:
+            lam = np.linalg.solve(Gs @ Gs.T, r)
+        except np.linalg.LinAlgError:
+            break
+        u_new[ci] += (Gs.T @ lam) * cs
+    return u_new, {j: w[j] > 0.0 for j in folds}
+
+
+def _tip_moment_vanishes(u) -> bool:
+    """Whether a backbone's end-disk moment is ~0 (below KINK_MOMENT_FRACTION of the largest) in u: the
+    unknowns of one subsegment (14,) or of a segment's n blocks of 13 plus delta (13 n + 1,).  See KINK_TOL."""
+    u = np.asarray(u, float)
+    m = u[8:12] if u.size == 14 else u[:-1].reshape(-1, 13)[:, 8:12]
+    m = np.abs(m).reshape(-1, 4)
+    return bool(np.any(m < KINK_MOMENT_FRACTION * np.maximum(m.max(axis=1, keepdims=True), 1e-300)))
 
 
 def _build(prob: _Problem, u, it, resid, lam=None) -> LoadedSubsegment:
@@ -867,6 +978,13 @@ def _u_from_unloaded(s: SubsegmentSolution) -> np.ndarray:
 MAX_ANGLE_STEP_RAD = math.radians(3.0)
 
 
+def angle_step_rad(u_new, u_old, cols=(_C_A, _C_D)) -> float:
+    """The largest change of the angles ``cols`` between two unknown vectors, each taken modulo 2 pi
+    (a bending plane may come back wrapped: delta and delta - 2 pi are one plane)."""
+    d = np.asarray(u_new, float)[list(cols)] - np.asarray(u_old, float)[list(cols)]
+    return float(np.abs((d + math.pi) % (2.0 * math.pi) - math.pi).max())
+
+
 def _homotopy(make_problem, u0, fail):
     """Solve make_problem(s) for s = 1 from u0 (the solution at s = 0): s = 1 at once, else in
     growing fractions, refusing steps whose angles jump.  ``fail(s_done, exc)`` builds the error
@@ -881,8 +999,7 @@ def _homotopy(make_problem, u0, fail):
             prob.turn_base = turn  # carried along: a turning point may have passed a base
         try:
             u_new, it, resid, lam = _solve(prob, u)
-            ang = list(getattr(prob, "angle_cols", (_C_A, _C_D)))
-            jump = float(np.abs(u_new[ang] - u[ang]).max())
+            jump = angle_step_rad(u_new, u, getattr(prob, "angle_cols", (_C_A, _C_D)))
             if jump > MAX_ANGLE_STEP_RAD:
                 raise ConvergenceError(f"angle jump of {jump:.3g} rad (another branch)", resid, it, float(u_new[12]))
         except ConvergenceError as exc:
@@ -974,7 +1091,7 @@ def deflect(lengths_m, wrench: PlanarWrench | None = None, geometry: SubsegmentG
         prob = _Problem(geom, turn, wrench, rows, tuple(range(14)), targets)
         try:
             u, it, resid, lam = _solve(prob, u0)
-            if float(np.abs(u[[_C_A, _C_D]] - u0[[_C_A, _C_D]]).max()) <= MAX_ANGLE_STEP_RAD:
+            if angle_step_rad(u, u0) <= MAX_ANGLE_STEP_RAD:
                 return _build(prob, u, it, resid)
         except ConvergenceError:
             pass

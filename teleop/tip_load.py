@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -57,6 +57,9 @@ DEFAULT_TAU_SIGMA_N = 0.01
 #: is then ~1e-6 of the load's deflection at 0.5 N, far below what a session resolves.
 _FIXED_POINT_TOL_N = 1e-6
 _FIXED_POINT_ITER = 50
+#: A command whose bending plane turned more than this since the last solve (near straight) starts from
+#: its unloaded state: the previous loaded state, turned, is then a worse start (40 against 2 ms seen).
+_PLANE_JUMP_RAD = math.radians(30.0)
 
 
 def one_subsegment_geometry(desc, what: str, plant: bool) -> SubsegmentGeometry:
@@ -146,6 +149,11 @@ def rotvec_of(R: np.ndarray) -> np.ndarray:
     return w * (0.5 * ang / s) if s > 1e-12 else 0.5 * w
 
 
+def _wrap(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _rotmat(v) -> np.ndarray:
     v = np.asarray(v, float)
     th = float(np.linalg.norm(v))
@@ -212,16 +220,12 @@ class LoadedTruth:
         return w, oop, f
 
     def _deflect(self, L, w, start, s0) -> LoadedSubsegment:
-        """deflect from ``start``, else from the unloaded solution ``s0``.  (A ZeroDivisionError of
-        cbr.elliptic's plain-float path at a turning point exactly on a base is a failed start too.)"""
+        """deflect from ``start``, else from the unloaded solution ``s0``."""
         for st in ((start, s0) if start is not s0 else (s0,)):
             try:
                 return _L.deflect(L, w, self.geometry, start=st)
-            except (ConvergenceError, ZeroDivisionError) as exc:
+            except ConvergenceError as exc:
                 err = exc
-        if isinstance(err, ZeroDivisionError):
-            raise ConvergenceError("loaded truth: singular partial (turning point on a base)", math.nan, 0,
-                                   s0.alpha_rad) from err
         raise err
 
     def solve(self, q_m) -> TruthSample:
@@ -235,14 +239,18 @@ class LoadedTruth:
         self._prev_unloaded = s0
         p0, R0 = pose_sps(s0)
         start = self._prev if self._prev is not None else s0
-        if isinstance(start, LoadedSubsegment) and np.abs(start.length_m[:3] - L).max() > 50e-6:
-            start = s0
+        if isinstance(start, LoadedSubsegment) and (
+                np.abs(start.length_m[:3] - L).max() > _L._WARM_LENGTH_M
+                or abs(_wrap(s0.delta_rad - self._prev_delta0)) > _PLANE_JUMP_RAD):
+            start = s0  # far from the previous state (a jump after a stall, a near-straight plane turning)
         p, R, delta = p0, R0, s0.delta_rad
         if isinstance(start, LoadedSubsegment):
             p, R = pose_sps(start)
-            # the previous state's load-induced turn of the bending plane, carried to this command's plane
-            delta = s0.delta_rad + (start.delta_rad - self._prev_delta0) if self._prev_delta0 is not None \
-                else start.delta_rad
+            # the previous state turned with the command's plane: its load-induced turn of the plane kept,
+            # delta wrapped next to this command's (an unturned start more than 3 deg off would be refused
+            # by deflect's angle-step guard and end in slow homotopies)
+            delta = s0.delta_rad + _wrap(start.delta_rad - self._prev_delta0)
+            start = replace(start, delta_rad=delta)
         w, oop, f = self._planar(p, R, delta)
         it = 0
         for it in range(1, _FIXED_POINT_ITER + 1):

@@ -153,6 +153,64 @@ def test_truth_under_contact_is_a_fixed_point_and_seeded():
     assert abs(float(np.linalg.norm(oop)) - abs(float(f_at_pose @ TL.rotation_bds_from_sps(a.state.delta_rad)[:, 2]))) < 1e-12
 
 
+@pytest.mark.parametrize("theta_deg", [23.0, 35.0])
+def test_truth_follows_turns_of_the_plane_without_homotopies(monkeypatch, theta_deg):
+    """The session robot's truth along two turns of the bending plane (1.5 deg a step, the bend swinging
+    +-30 %): backbones' turning points pass their bases, end-disk moments pass zero, the plane wraps
+    through 2 pi.  Every solve stays one Newton solve per pose-load iteration (no load homotopy: those
+    took 0.1-1.5 s in a session and stalled the truth), and each state is a full equilibrium."""
+    from teleop.tip_load import one_subsegment_geometry
+
+    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    geom = one_subsegment_geometry(desc, "the test", plant=True)
+    kappa = desc.segments[0].plant_calibration.kappa
+    calls = []
+    real = loads._solve
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(loads, "_solve", counting)
+    truth = TL.LoadedTruth(geom, kappa, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
+    worst = 0
+    for k in range(480):
+        de = math.radians(1.5 * k)
+        th = math.radians(theta_deg) * (1.0 + 0.3 * math.sin(2 * math.pi * k / 97.0))
+        n0 = len(calls)
+        s = truth.solve(TC.circular_q((th * math.cos(de), th * math.sin(de)), geom, kappa))
+        if k > 0:
+            worst = max(worst, (len(calls) - n0) / s.iterations)
+        rows = np.delete(s.state.full_residual, [3, 4])  # the out-of-plane moments: not planar conditions
+        assert np.abs(rows).max() < 1e-9
+    assert worst <= 1.5
+
+
+@pytest.mark.parametrize("target", ["orientation", "position"])
+def test_compensation_follows_turns_of_the_plane_warm(target):
+    """The compensator on the same turns (noisy forces from the truth): every step succeeds from the
+    previous one's solution (no cold restart), through the folds and the plane's wrap through pi, and
+    its estimates stay within the noise of the true in-plane force."""
+    from teleop.tip_load import one_subsegment_geometry
+
+    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    geom = one_subsegment_geometry(desc, "the test", plant=True)
+    kappa = desc.segments[0].plant_calibration.kappa
+    truth = TL.LoadedTruth(geom, kappa, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=1)
+    online = TC.OnlineCompensation(geom, kappa, target)
+    cold, err = 0, []
+    for k in range(300):
+        de = math.radians(1.5 * k)
+        th = math.radians(23.0) * (1.0 + 0.3 * math.sin(2 * math.pi * k / 97.0))
+        q = TC.circular_q((th * math.cos(de), th * math.sin(de)), geom, kappa)
+        s = truth.solve(q)
+        out = online.step(q, q, s.tau_measured_n, t_s=0.01 * k)
+        cold += k > 0 and not out.result.warm
+        err.append(np.array(out.estimate.wrench.force_n) - s.wrench.force_n)
+    assert cold == 0
+    assert np.sqrt(np.mean(np.square(err))) < 0.05
+
+
 def test_truth_thread_interpolates_between_solves():
     truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
     th = TL.TruthThread(truth, 200.0)

@@ -516,3 +516,65 @@ def test_paper_spacer_condition_is_not_variational_for_unequal_subsegments():
     (docs).  The library follows the paper; this test pins the size of the discrepancy."""
     dpi, q = _segment_energy_slope(SegmentGeometry((12e-3, 15e-3)), PlanarWrench())
     assert 1e-3 < abs(dpi / q - 1) < 5e-3
+
+
+# ---------------------------------------------------------------------------
+# Hard spots along a trajectory: a moment through zero, a turning point on a base
+# ---------------------------------------------------------------------------
+
+def test_end_disk_moment_through_zero_against_ode():
+    """The load where backbone 3's end-disk moment is zero (brentq on m_3): the rows lose digits there
+    (loads.KINK_TOL), the solve still converges, and the shape agrees with the ODE integration."""
+    from scipy.optimize import brentq
+
+    s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(-35.0), GEOM)
+    L = s0.length_m[:3]
+    near = loads.deflect(L, PlanarWrench((0.0, 0.1)), GEOM, start=s0)
+    sols = {}
+
+    def m3(fy):
+        sols[fy] = loads.deflect(L, PlanarWrench((0.0, fy)), GEOM, start=near)
+        return sols[fy].m_nm[2]
+
+    fy = brentq(m3, 0.0, 0.1, xtol=1e-15, rtol=1e-15)
+    sol = sols[fy]
+    assert abs(sol.m_nm[2]) < 1e-6 * np.abs(sol.m_nm).max() and sol.residual < loads.KINK_TOL
+    for j in range(4):
+        x, y, th, k = _integrate(sol.force_sps_n[j], sol.m_nm[j], sol.chord_sps_m[j], GEOM.EI[j], sol.length_m[j])
+        scale = float(np.linalg.norm(sol.chord_sps_m[j]))
+        assert abs(x - sol.chord_sps_m[j, 0]) / scale < 1e-8 and abs(y - sol.chord_sps_m[j, 1]) / scale < 1e-8
+        assert abs(th + sol.alpha_rad) < 1e-8
+
+
+def test_turning_point_through_the_base_in_one_newton_solve():
+    """Under the load a backbone's turning point passes its base (its base curvature changes sign):
+    the step that leaves the domain is bent back onto it (loads._onto_folds), so the full load is
+    reached in one Newton solve from the unloaded state; the result is checked against the ODE."""
+    g = cbr.SubsegmentGeometry()
+    found = None
+    for delta_deg in np.arange(0.0, 360.0, 5.0):  # find a plane where one base curvature is small
+        s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
+        u0 = loads._u_from_unloaded(s0)
+        turn = tuple(bool(v) for v in s0.turning)
+        rows, J = loads._evaluate(u0, g, turn, PlanarWrench())
+        M0 = loads._base_curvature(u0, rows, J, g)[0]
+        j = int(np.argmin(np.abs(M0)))
+        if abs(M0[j]) < 0.05 * np.abs(M0).max() and j < 3:
+            found = (s0, u0, turn, j)
+            break
+    assert found is not None
+    s0, u0, turn, j = found
+    rows_i = loads._R_EQ + (loads._R_QD,) + loads._R_COMP + (loads._R_LP,) + loads._R_LS
+    targets = np.zeros(14)
+    targets[11:14] = s0.length_m[:3]
+    crossed = 0
+    for f in np.linspace(-0.6, 0.6, 13):
+        w = PlanarWrench((0.0, float(f)))
+        prob = loads._Problem(g, turn, w, rows_i, tuple(range(14)), targets)
+        u, it, resid, _ = loads._solve(prob, u0)
+        sol = loads._build(prob, u, it, resid)
+        x, y, th, k = _integrate(sol.force_sps_n[j], sol.m_nm[j], sol.chord_sps_m[j], g.EI[j], sol.length_m[j])
+        scale = float(np.linalg.norm(sol.chord_sps_m[j]))
+        assert abs(x - sol.chord_sps_m[j, 0]) / scale < 1e-8 and abs(th + sol.alpha_rad) < 1e-8
+        crossed += sol.turn_base[j] != turn[j]
+    assert crossed >= 1  # the sweep took the turning point through the base
