@@ -42,7 +42,7 @@ from .params import Resolution, SubsegmentGeometry, mode1
 from .subsegment import SubsegmentSolution, solve_subsegment
 
 __all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "CompensationError", "COMPENSATION_TARGETS",
-           "STRAIGHT_RAD", "LINEAR_REL", "rotate_plane", "RESTORE_TOL"]
+           "STRAIGHT_RAD", "LINEAR_REL", "rotate_plane", "RESTORE_TOL", "radial_gain_table"]
 
 #: 'orientation' (Eq. 40) or 'position' (Eq. 41, both in-plane tip coordinates, loads.restore's position-exact).
 COMPENSATION_TARGETS = ("orientation", "position")
@@ -58,6 +58,36 @@ LINEAR_REL = 0.02
 #: The quasi-Newton's inverse Jacobian is measured again when the bend moved this far (rad).
 _JACOBIAN_REFRESH_RAD = math.radians(3.0)
 _SIGMA = np.asarray(STANDARD_ANGULAR_POSITIONS_RAD)
+
+
+#: Fixed-point iterations for the gain at a command's own bend (ActuationModel._command_of).
+_GAIN_FIXED_POINT_ITER = 4
+
+
+def radial_gain_table(geometry: SubsegmentGeometry | None = None, max_theta_rad: float = math.radians(60.0),
+                      n_theta: int = 13, n_delta: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Mean radial gain of the exact robot under circular actuation: ``(thetas (n_theta,) rad, gains)``.
+
+    ``gains[i]`` = the mean over delta of ``|b(theta_i, delta)| / theta_i``, ``b`` the exact mode-1 bend
+    whose q has the differential part of the circular Eq. (36) actuation of bend ``theta_i`` along delta
+    (:meth:`ActuationModel.bend` with kappa = 1); ``gains[0] = 1``.  The robot's symmetry (secondaries at
+    0/120/240 deg, the gain even in delta with period 120 deg) lets ``n_delta`` directions in [0, 60) deg
+    stand for the whole circle.  The simulated plant builds the same mean from its table
+    (teleop.plant.ExactInverse.radial_gain_table).  One exact inverse per sample: ~0.5 s for the default.
+    """
+    g = geometry or SubsegmentGeometry()
+    act = ActuationModel(g, 1.0, tol_rad=1e-8)
+    thetas = np.linspace(0.0, float(max_theta_rad), int(n_theta))
+    gains = np.ones_like(thetas)
+    r = g.pitch_radius_m
+    for i, th in enumerate(thetas[1:], start=1):
+        acc = 0.0
+        for k in range(int(n_delta)):
+            d = k * (math.pi / 3.0) / n_delta
+            q36 = -r * (np.cos(_SIGMA) * th * math.cos(d) - np.sin(_SIGMA) * th * math.sin(d))
+            acc += act.bend(q36, key=f"gain{k}").alpha_rad
+        gains[i] = acc / (n_delta * th)
+    return thetas, gains
 
 
 class CompensationError(CbrError):
@@ -86,10 +116,27 @@ class ActuationModel:
     ``kappa``: the calibration dividing the differential command; the secondaries
     at the standard angular positions 0, 120, 240 deg; ``tol_rad``: the bend's quasi-Newton
     stops when its next correction is below this (the result is refined by it, see :meth:`bend`).
+
+    ``radial_gain``: ``(thetas (n,) rad, gains (n,))``, the exact robot's mean radial gain under
+    circular actuation (:func:`radial_gain_table`), or None (gain 1).  With it the command's
+    differential part is divided by ``kappa * G(theta)``, ``theta`` the calibrated circular bend
+    ``|c(q)| / kappa``: the exact robot's bend is then the calibrated one in the mean over delta, as
+    the simulated plant's kinematics (teleop.plant, step 4) has it, to within the exact model's
+    departure from homogeneity (its bend under actuation x / G against its bend under x, over G:
+    ~0.5 % of the bend at 25 deg).
     """
 
-    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, tol_rad: float = 1e-4):
+    def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, tol_rad: float = 1e-4,
+                 radial_gain=None):
         self.geometry = geometry or SubsegmentGeometry()
+        self._gain = None
+        if radial_gain is not None:
+            th, g = (np.asarray(v, float) for v in radial_gain)
+            if th.ndim != 1 or th.shape != g.shape or th.size < 2 or not np.all(np.isfinite(th)) \
+                    or not np.all(np.isfinite(g)) or np.any(np.diff(th) <= 0) or np.any(g <= 0):
+                raise ParameterError("radial_gain", radial_gain, "(thetas, gains): equal-length 1-D tables, thetas "
+                                     "increasing (rad), gains finite > 0")
+            self._gain = (th, g)
         t = float(tol_rad)
         if not (math.isfinite(t) and 0.0 < t <= 1e-2):
             raise ParameterError("tol_rad", tol_rad, "a bend tolerance in (0, 0.01] rad")
@@ -191,9 +238,28 @@ class ActuationModel:
             c_mean = 0.5 * (cm[0] + cm[1])
         return np.linalg.inv(J), gc, c_mean - g.length_m
 
+    def _own(self, q: np.ndarray) -> np.ndarray:
+        """The differential input of a command ``q`` (3,) m: q / (kappa G)."""
+        q_own = q / self.kappa
+        if self._gain is None:
+            return q_own
+        th = math.hypot(*_circ_inverse(q_own, self.geometry.pitch_radius_m))
+        return q_own / float(np.interp(th, *self._gain))
+
+    def _command_of(self, q_own: np.ndarray) -> np.ndarray:
+        """The command whose differential input (:meth:`_own`) is ``q_own`` (3,) (common mode removed):
+        kappa G q_own, G at the command's own calibrated bend (a fixed point: G changes slowly)."""
+        if self._gain is None:
+            return self.kappa * q_own
+        th_own = math.hypot(*_circ_inverse(q_own, self.geometry.pitch_radius_m))
+        g = 1.0
+        for _ in range(_GAIN_FIXED_POINT_ITER):
+            g = float(np.interp(g * th_own, *self._gain))
+        return self.kappa * g * q_own
+
     def unloaded(self, q_m, warm: SubsegmentSolution | None = None) -> "Bend":
         """The unloaded state for the command ``q_m`` (3,) m: a :class:`Bend` with its true ``lengths_m``."""
-        q = _check3("q_m", q_m) / self.kappa
+        q = self._own(_check3("q_m", q_m))
         bd = self.bend(q, warm, "unloaded")
         return bd.with_lengths(self.geometry.length_m + q + bd.common_m)
 
@@ -212,7 +278,7 @@ class ActuationModel:
     def lengths(self, q_m, near: "Bend | None" = None) -> np.ndarray:
         """True secondary lengths (3,) m for the command ``q_m`` (3,) m (linearised from ``near``,
         a :class:`Bend` of this model for a nearby command, when close enough)."""
-        q = _check3("q_m", q_m) / self.kappa
+        q = self._own(_check3("q_m", q_m))
         c = self._common_near(q, near)
         if c is None:
             c = self.bend(q, None, "lengths").common_m
@@ -226,7 +292,7 @@ class ActuationModel:
         c = self._common_near(q_own, near)
         if c is None:
             c = self.bend(q_own, warm, "command").common_m
-        return self.kappa * (q_own - c)
+        return self._command_of(q_own - c)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cbr.compensation import ActuationModel, CompensationResult, Compensator, COMPENSATION_TARGETS
-from cbr.compensation import rotate_plane
+from cbr.compensation import radial_gain_table, rotate_plane
 from cbr.errors import CbrError, ParameterError
 from cbr.segment import rotation_bds_from_sps
 from cbr.estimation import PlaneForceFusion, WrenchEstimate, WrenchEstimator, wrench_from_bds, DEFAULT_SIGMA_TAU_N
@@ -56,10 +56,12 @@ from cbr.params import SubsegmentGeometry
 from .shared import Pacer, SeqBlock, SpawnedWorker, worker_process_setup
 from .tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 
-__all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "offline_trial", "TrialResult", "circular_q",
-           "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M"]
+__all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "CommandLead", "offline_trial", "TrialResult",
+           "circular_q", "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M", "MAX_LEAD_S"]
 
 COMPENSATOR_RATE_HZ = 100.0
+#: The compensator's radial-gain table (cbr.compensation.radial_gain_table) reaches this bend (rad).
+GAIN_TABLE_MAX_RAD = math.radians(70.0)
 #: The force the restoration uses is fused over the bending planes of this long (s): OnlineCompensation.
 FUSE_S = 0.3
 #: Corrections beyond this (any secondary, m) are refused (held): a 0.5 N tip load needs about 30-130 um.
@@ -101,9 +103,10 @@ class OnlineCompensation:
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
-                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), fuse_s: float | None = FUSE_S):
+                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), fuse_s: float | None = FUSE_S,
+                 radial_gain=None):
         self.geometry = geometry or SubsegmentGeometry()
-        self.actuation = ActuationModel(self.geometry, kappa)
+        self.actuation = ActuationModel(self.geometry, kappa, radial_gain=radial_gain)
         self.estimator = WrenchEstimator(self.geometry, sigma_tau_n, components)
         self.compensator = Compensator(self.actuation, target)
         self.fusion = PlaneForceFusion(fuse_s) if fuse_s is not None and "m" not in components else None
@@ -254,9 +257,11 @@ _IN, _OUT = 9, 20  # q_cmd, q_applied, tau | delta_q, force_bds, std of f_x f_y,
 PREDICT_EVERY_STEPS = 50
 
 
-def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr) -> None:
+def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, rate_hz, max_corr, gain) -> None:
     worker_process_setup()
-    online = OnlineCompensation(geometry, kappa, target, sigma, components)
+    if gain == "exact":  # computed here, off the slave's start-up (~0.5 s)
+        gain = radial_gain_table(geometry, GAIN_TABLE_MAX_RAD)
+    online = OnlineCompensation(geometry, kappa, target, sigma, components, radial_gain=gain)
     ct = CompensatorThread(online, rate_hz, max_corr)
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     last = 0.0
@@ -294,6 +299,50 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
         pacer.wait()
 
 
+#: CommandLead predicts the command at most this far ahead (s).
+MAX_LEAD_S = 0.1
+#: Weight of one lag sample in CommandLead's running mean (one a tick: a time constant of ~0.5 s at 1 kHz).
+_LEAD_WEIGHT = 0.002
+
+
+class CommandLead:
+    """The command a correction will be applied to: the compensator works on the command predicted
+    ``lead_s`` ahead, ``lead_s`` the mean lag, over the ticks, from submitting a command to applying the
+    correction computed for it (about 40 ms on a loaded 2-core machine, where the corrections applied
+    matched the ideal ones of 40 ms before best).  The prediction is linear in the command's rate between
+    submissions; without a rate (the first one, after a pause) it is the command itself.
+
+    ``predict(q_m, t_s)`` -> the command to submit (3,) m; ``applied(q_for_m, t_s)``, each tick, with the
+    command the correction being applied was computed for (as the compensator returns it)."""
+
+    def __init__(self, max_lead_s: float = MAX_LEAD_S):
+        self.max_lead_s = float(max_lead_s)
+        self.lead_s = 0.0
+        self._prev: tuple[float, tuple[float, ...]] | None = None  # (t, q) of the last submission
+        self._sent: dict[tuple[float, ...], float] = {}  # submitted command -> submission time
+
+    def predict(self, q_m, t_s: float) -> tuple[float, ...]:
+        q = tuple(float(v) for v in q_m)
+        out = q
+        if self._prev is not None:
+            dt = t_s - self._prev[0]
+            if 0.0 < dt <= self.max_lead_s:
+                k = self.lead_s / dt
+                out = tuple(a + k * (a - b) for a, b in zip(q, self._prev[1]))
+        self._prev = (t_s, q)
+        self._sent[out] = t_s
+        if len(self._sent) > 64:
+            self._sent.pop(next(iter(self._sent)))
+        return out
+
+    def applied(self, q_for_m, t_s: float) -> None:
+        t0 = self._sent.get(tuple(float(v) for v in q_for_m))
+        if t0 is None:
+            return
+        lag = min(max(t_s - t0, 0.0), self.max_lead_s)
+        self.lead_s += _LEAD_WEIGHT * (lag - self.lead_s)
+
+
 class CompensatorProcess(SpawnedWorker):
     """:class:`CompensatorThread`'s work in its own process (no GIL shared with the 1 kHz loop).
 
@@ -307,12 +356,12 @@ class CompensatorProcess(SpawnedWorker):
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
                  sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), rate_hz: float = COMPENSATOR_RATE_HZ,
-                 max_correction_m: float = MAX_CORRECTION_M):
+                 max_correction_m: float = MAX_CORRECTION_M, radial_gain="exact"):
         if target not in COMPENSATION_TARGETS:
             raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
         super().__init__(_worker, "compensator", _IN, _OUT,
                          (geometry or SubsegmentGeometry(), float(kappa), target, float(sigma_tau_n), tuple(components),
-                          float(rate_hz), float(max_correction_m)))
+                          float(rate_hz), float(max_correction_m), radial_gain))
 
     def submit(self, q_cmd_m, q_applied_m, tau_measured_n) -> None:
         vals = [float(v) for v in (*q_cmd_m, *q_applied_m, *tau_measured_n)]

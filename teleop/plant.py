@@ -531,7 +531,8 @@ class _LoadedTip:
             load = ConstantForce(o.tip_force_n)
         else:
             load = SpringContact(o.contact_plane[0], o.contact_plane[1], o.contact_stiffness_n_m)
-        self.thread = TruthProcess(g, plant.kappas[0], load, o.truth_rate_hz, o.seed).start()
+        # the truth's actuation is the plant's kinematics: the same mean radial gain (module docstring, step 4)
+        self.thread = TruthProcess(g, plant.kappas[0], load, o.truth_rate_hz, o.seed, plant.gains[0]).start()
         self.plant = plant
         self.reading = None
 

@@ -126,7 +126,7 @@ STATUS_PERIOD_TICKS = 50  # 20 Hz
 #: it: a compensator stalled for 100-250 ms (seen on a loaded 2-core machine) then still helps, where a
 #: pure age limit of 0.1 s dropped the correction to zero.
 COMPENSATION_MAX_AGE_S = 0.5
-COMPENSATION_MAX_DRIFT_M = 0.15e-3
+COMPENSATION_MAX_DRIFT_M = 1.0e-3
 #: --compensate works on commands bent at least this much (rad); straighter ones get no correction.
 COMPENSATION_MIN_BEND_RAD = math.radians(3.0)
 BASE_PERIOD_TICKS = 10  # a base without joints: an empty base command at 100 Hz (else every tick)
@@ -518,6 +518,9 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
     invalid = {"master": msg.InvalidCounter(), "state": msg.InvalidCounter(), "load": msg.InvalidCounter()}
     master, plant = _Latest(), _Latest()
     comp = _start_compensator(desc, opts) if opts.compensate else None
+    if comp is not None:
+        from .compensator import CommandLead
+        lead = CommandLead()  # the compensator works on the command the correction will meet
 
     def poll_master() -> None:
         """Drain the master inbox, from the loop's own thread (called on every turn of the spin): no
@@ -563,7 +566,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
             # only while following and bent: near straight the load is poorly observable (cbr.estimation)
             if latest is not None and len(latest.tau_measured_n) == 3 and ctl.state == State.FOLLOWING \
                     and math.hypot(ctl.b[0], ctl.b[1]) >= COMPENSATION_MIN_BEND_RAD:
-                comp.submit(ctl.q, latest.q_of_tau_m, latest.tau_measured_n)
+                comp.submit(lead.predict(ctl.q, t_rx * 1e-9), latest.q_of_tau_m, latest.tau_measured_n)
 
     for t in (TOPIC_Q_CMD, TOPIC_BASE_CMD):
         node.declare(t)
@@ -630,6 +633,7 @@ def run_slave(config, prefix: str | None, opts: SlaveOptions, stop: StopFlag) ->
                 # farther than COMPENSATION_MAX_DRIFT_M, or older than COMPENSATION_MAX_AGE_S (the compensator
                 # stopped, or fails, e.g. straight), is dropped rather than held
                 dq, age, q_for = comp.correction_for()
+                lead.applied(q_for, now * 1e-9)
                 if age > COMPENSATION_MAX_AGE_S or \
                         max(abs(a - b) for a, b in zip(ctl.q, q_for)) > COMPENSATION_MAX_DRIFT_M:
                     dq = (0.0,) * len(ctl.q)

@@ -201,9 +201,9 @@ class LoadedTruth:
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, load: TipLoad | None = None,
-                 sigma_tau_n: float = DEFAULT_TAU_SIGMA_N, seed: int = 0):
+                 sigma_tau_n: float = DEFAULT_TAU_SIGMA_N, seed: int = 0, radial_gain=None):
         self.geometry = geometry or SubsegmentGeometry()
-        self.actuation = ActuationModel(self.geometry, kappa, tol_rad=1e-10)
+        self.actuation = ActuationModel(self.geometry, kappa, tol_rad=1e-10, radial_gain=radial_gain)
         self.load = load or NoLoad()
         s = float(sigma_tau_n)
         if not (math.isfinite(s) and s >= 0.0):
@@ -406,10 +406,10 @@ class TruthThread(PeriodicThread):
 _SAMPLE = 19
 
 
-def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz) -> None:
+def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz, gain) -> None:
     from .shared import Pacer, SeqBlock, worker_process_setup
     worker_process_setup()
-    truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed)
+    truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed, radial_gain=gain)
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)
     prev = [0.0] * _SAMPLE
     solves = errors = 0
@@ -447,11 +447,12 @@ class TruthProcess(SpawnedWorker):
     (``set_q``, ``read``, ``latest_force_bds_n``, ``stats``, ``stop``); shared memory with a seqlock."""
 
     def __init__(self, geometry: SubsegmentGeometry, kappa: float, load: TipLoad, rate_hz: float = TRUTH_RATE_HZ,
-                 seed: int = 0):
+                 seed: int = 0, radial_gain=None):
         r = float(rate_hz)
         if not (math.isfinite(r) and 1.0 <= r <= 1000.0):
             raise ParameterError("rate_hz", rate_hz, "a rate in [1, 1000] Hz")
-        super().__init__(_truth_worker, "loaded-truth", 3, 2 * _SAMPLE + 5, (geometry, float(kappa), load, int(seed), r))
+        super().__init__(_truth_worker, "loaded-truth", 3, 2 * _SAMPLE + 5,
+                         (geometry, float(kappa), load, int(seed), r, radial_gain))
         self.rate_hz = r
 
     def set_q(self, q_m) -> None:

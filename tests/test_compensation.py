@@ -211,6 +211,50 @@ def test_compensation_follows_turns_of_the_plane_warm(target):
     assert np.sqrt(np.mean(np.square(err))) < 0.05
 
 
+def test_radial_gain_table_matches_the_plants():
+    """cbr's mean radial gain of the exact robot (exact inverses) against the simulated plant's (its table)."""
+    from teleop.plant import PlantOptions, TruePlant
+    from teleop.tip_load import one_subsegment_geometry
+
+    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    plant = TruePlant(desc, PlantOptions(tip_force_n=(0.5, 0.0, 0.0)))
+    th, g = C.radial_gain_table(one_subsegment_geometry(desc, "the test", plant=True), math.radians(60.0))
+    assert g[0] == 1.0 and np.all(np.diff(g) < 0)  # the exact robot bends less than the circular model says
+    np.testing.assert_allclose(g, np.interp(th, *plant.gains[0]), rtol=1e-2)
+    with pytest.raises(cbr.ParameterError):
+        C.ActuationModel(GEOM, KAPPA, radial_gain=([0.0, 0.1], [1.0]))
+
+
+def test_truth_with_the_plants_gain_follows_the_plants_kinematics():
+    """The loaded truth's actuation (lengths from q) with the plant's radial gain: at zero load its tip
+    turns with q as the plant's unloaded kinematics does (within 2 % at 15-20 deg, where without the
+    gain it is 3-25 % off): the compensation's target and the plant's then agree."""
+    from teleop.plant import PlantOptions, TruePlant
+    from teleop.tip_load import one_subsegment_geometry, pose_sps, rotvec_of
+
+    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    plant = TruePlant(desc, PlantOptions(tip_force_n=(0.5, 0.0, 0.0)))
+    geom = one_subsegment_geometry(desc, "the test", plant=True)
+    kappa = plant.kappas[0]
+    with_gain = C.ActuationModel(geom, kappa, tol_rad=1e-10, radial_gain=plant.gains[0])
+    without = C.ActuationModel(geom, kappa, tol_rad=1e-10)
+    dq = np.array([12e-6, -5e-6, -7e-6])
+    worst_with, best_without = 0.0, math.inf
+    for th_deg, de_deg in [(15, 10), (15, 100), (20, 10), (20, 100), (20, 200)]:
+        th, de = math.radians(th_deg), math.radians(de_deg)
+        q = TC.circular_q((th * math.cos(de), th * math.sin(de)), geom, kappa)
+        Rp = [np.array(plant.unloaded_tip_bds(list(x))[1]) for x in (q, q + dq)]
+        turn_plant = rotvec_of(Rp[1] @ Rp[0].T)
+        for act, worse in ((with_gain, True), (without, False)):
+            Re = [pose_sps(act.unloaded(x).solution)[1] for x in (q, q + dq)]
+            off = float(np.linalg.norm(rotvec_of(Re[1] @ Re[0].T) - turn_plant) / np.linalg.norm(turn_plant))
+            if worse:
+                worst_with = max(worst_with, off)
+            else:
+                best_without = min(best_without, off)
+    assert worst_with < 0.02 and best_without > 0.02
+
+
 def test_truth_thread_interpolates_between_solves():
     truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
     th = TL.TruthThread(truth, 200.0)
@@ -307,11 +351,13 @@ def test_offline_loop_without_load_changes_nothing_measurable():
 
 def test_compensator_process_gives_the_threads_correction():
     """The same step in a spawned process, through shared memory: the first correction equals the
-    in-thread one for the same inputs; stop() ends the process."""
+    in-thread one for the same inputs (the process's default radial gain: the exact model's table, made
+    in the worker); stop() ends the process."""
     truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=7)
     q = TC.circular_q(_b(30, 15), GEOM, KAPPA)
     s = truth.solve(q)
-    ct = TC.CompensatorThread(TC.OnlineCompensation(GEOM, KAPPA, "orientation"))
+    gain = C.radial_gain_table(GEOM, TC.GAIN_TABLE_MAX_RAD)
+    ct = TC.CompensatorThread(TC.OnlineCompensation(GEOM, KAPPA, "orientation", radial_gain=gain))
     ct.submit(q, q, s.tau_measured_n)
     assert ct.step()
     cp = TC.CompensatorProcess(GEOM, KAPPA, "orientation").start()
