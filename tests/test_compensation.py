@@ -255,6 +255,28 @@ def test_truth_with_the_plants_gain_follows_the_plants_kinematics():
     assert worst_with < 0.02 and best_without > 0.02
 
 
+def test_command_lead_learns_the_lag_and_predicts_a_ramp():
+    """CommandLead: the lag from submitting a command to applying the correction made for it is learnt
+    (running mean over the ticks), and a ramp command is then submitted that far ahead."""
+    lead = TC.CommandLead()
+    v = np.array([1e-3, -2e-3, 1e-3])  # m/s
+    t, sent = 0.0, []
+    for k in range(3000):  # 3 s at 1 kHz; a submission every 10 ms, its correction back 40 ms later
+        t = 1e-3 * k
+        if k % 10 == 0:
+            sent.append((t, lead.predict(v * t, t)))
+        ready = [q for ts, q in sent if ts <= t - 0.04]
+        if ready:
+            lead.applied(ready[-1], t)
+    # applied from 40 to 49 ms after submission: mean lag 44.5 ms
+    assert abs(lead.lead_s - 0.0445) < 1e-3
+    q = lead.predict(v * (t + 0.01), t + 0.01)
+    np.testing.assert_allclose(q, v * (t + 0.01 + lead.lead_s), atol=1e-12)
+    lead.applied((9.0, 9.0, 9.0), t)  # a command never submitted: ignored
+    assert abs(lead.lead_s - 0.0445) < 1e-3
+    assert TC.CommandLead().predict((1e-3, 0.0, -1e-3), 0.0) == (1e-3, 0.0, -1e-3)  # no rate yet
+
+
 def test_truth_thread_interpolates_between_solves():
     truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
     th = TL.TruthThread(truth, 200.0)
