@@ -352,6 +352,9 @@ class CompensatorProcess(SpawnedWorker):
     refused).  The process is spawned (a fresh interpreter: about a second to start).  It runs at normal
     priority on every CPU: tried at SCHED_FIFO on the loop's CPU, it took that CPU's idle time from the
     plant's loaded truth, whose samples then stalled for up to 0.8 s (stale forces for the estimator).
+    ``radial_gain``: the actuation model's table (:class:`cbr.compensation.ActuationModel`); ``"exact"``
+    (default) has the worker compute the exact model's (:func:`cbr.compensation.radial_gain_table` up to
+    ``GAIN_TABLE_MAX_RAD``, ~0.5 s, off the slave's start-up); None: no gain.
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
