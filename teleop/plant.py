@@ -537,8 +537,9 @@ class _LoadedTip:
         self.reading = None
 
     def tick(self, q, p, R):
-        self.thread.set_q(self._bent(q[:3]))
-        r = self.thread.read()
+        qb = self._bent(q[:3])
+        self.thread.set_q(qb)
+        r = self.thread.read(q_m=qb)
         self.reading = r
         if r is None:
             return p, R

@@ -15,17 +15,25 @@ plane: force along ``x_s = z_b`` and ``y_s = -x_1``, moment about ``z_s``
 plane, moments about ``x_s``, ``y_s``) is reported as ``out_of_plane`` and dropped.
 
 The loaded truth (:class:`LoadedTruth`): for an applied command ``q`` the true
-lengths (:class:`cbr.compensation.ActuationModel` with the plant's calibration),
-the equilibrium under the load with those lengths held (:func:`cbr.loads.deflect`;
+lengths (:class:`cbr.compensation.ActuationModel` with the plant's calibration and
+its radial gain, so that at zero load it moves as the plant's kinematics), the
+equilibrium under the load with those lengths held (:func:`cbr.loads.deflect`;
 a pose-dependent load by fixed-point iteration between pose and load), the tip
 pose, the true actuation forces (Eq. 34) and their measurement with seeded
-Gaussian noise.  A solve takes 7-10 ms on this machine, so :class:`TruthThread` runs
-it at ``rate_hz`` (default 100 Hz) on the latest q and a 1 kHz reader interpolates: the pose offset (loaded minus unloaded pose, which the plant adds to
-its own unloaded pose), the forces and the command they belong to go linearly from
-the previous solve to the latest over one solve period after the latest arrives:
-continuous, one period late.  Publish the forces with the reading's ``q_m``, not the
-plant's current q: the forces change by about 0.06 N within 5 ms on a moving robot
-(bench/bench_estimation.py), and an estimate from a mismatched pair is off by more.
+Gaussian noise.  A solve takes 4-13 ms on this machine, so :class:`TruthThread` runs
+it at ``rate_hz`` (default 100 Hz) on the latest q and a 1 kHz reader follows it:
+
+* the pose offset (loaded minus unloaded pose, which the plant adds to its own
+  unloaded pose) for the plant's current q, carried linearly along the path of the
+  last two solves' commands (:func:`_path_fraction`).  Interpolated in time instead
+  (``read()`` without ``q_m``) it is one or two solve periods late: offline on
+  recorded sessions 0.009-0.015 deg and 0.012-0.013 mm from the exact truth at the
+  current q, against 0.001-0.007 deg and 0.001-0.003 mm along the path;
+* the forces and the command they belong to go linearly from the previous solve to
+  the latest over one solve period after the latest arrives: continuous, one period
+  late.  Publish the forces with the reading's ``q_m``, not the plant's current q:
+  the forces change by about 0.06 N within 5 ms on a moving robot
+  (bench/bench_estimation.py), and an estimate from a mismatched pair is off by more.
 """
 
 from __future__ import annotations
@@ -291,6 +299,24 @@ class TruthReading:
         return p, _rotmat(self.deflection_rotvec) @ np.asarray(rotation, float)
 
 
+#: The pose offset is carried along the last two solves' path at most this many solve steps back or ahead.
+_PATH_FRACTION_RANGE = (-1.0, 2.0)
+
+
+def _path_fraction(q0, q1, q_m) -> float | None:
+    """Where ``q_m`` lies along the path of the last two solves' commands ``q0 -> q1`` (3,) m, in steps
+    beyond ``q1`` (0 at q1, -1 at q0), clamped to _PATH_FRACTION_RANGE; None without ``q_m`` (time
+    interpolation then), 0 when the two commands coincide."""
+    if q_m is None:
+        return None
+    d = [b - a for a, b in zip(q0, q1)]
+    nn = sum(x * x for x in d)
+    if nn <= 0.0:
+        return 0.0
+    f = sum((q - b) * x for q, b, x in zip(q_m, q1, d)) / nn
+    return min(_PATH_FRACTION_RANGE[1], max(_PATH_FRACTION_RANGE[0], f))
+
+
 class PeriodicThread:
     """A daemon thread calling ``self.step()`` every ``period_s`` (absolute deadlines; an overrun
     re-bases the schedule instead of bursting).  Subclasses set ``period_s`` and ``thread_name``."""
@@ -370,8 +396,9 @@ class TruthThread(PeriodicThread):
             self._samples = (self._samples + [(time.monotonic(), s)])[-2:]
         return s
 
-    def read(self, now_s: float | None = None) -> TruthReading | None:
-        """Interpolated truth at ``now_s`` (time.monotonic()); None before the first solve."""
+    def read(self, now_s: float | None = None, q_m=None) -> TruthReading | None:
+        """Truth at ``now_s`` (time.monotonic()) for the plant's current applied command ``q_m`` (3,) m
+        (None: the pose offset interpolated in time too); None before the first solve.  Module docstring."""
         with self._lock:
             samples = list(self._samples)
         if not samples:
@@ -383,10 +410,14 @@ class TruthThread(PeriodicThread):
         else:
             t0, s0 = samples[0]
             a = min(1.0, max(0.0, (t - t1) / max(t1 - t0, 1e-9)))
-        d0, d1 = s0.deflection_m, s1.deflection_m
-        r0, r1 = s0.deflection_rotvec, s1.deflection_rotvec
         lerp = lambda x, y: tuple(float(v) for v in (1.0 - a) * x + a * y)  # noqa: E731
-        return TruthReading(lerp(d0, d1), lerp(r0, r1), lerp(s0.tau_n, s1.tau_n), lerp(s0.lengths_m, s1.lengths_m),
+        b = _path_fraction(s0.q_m, s1.q_m, q_m)
+        if b is None:
+            defl, rot = lerp(s0.deflection_m, s1.deflection_m), lerp(s0.deflection_rotvec, s1.deflection_rotvec)
+        else:
+            along = lambda x, y: tuple(float(v) for v in y + b * (y - x))  # noqa: E731
+            defl, rot = along(s0.deflection_m, s1.deflection_m), along(s0.deflection_rotvec, s1.deflection_rotvec)
+        return TruthReading(defl, rot, lerp(s0.tau_n, s1.tau_n), lerp(s0.lengths_m, s1.lengths_m),
                             lerp(s0.q_m, s1.q_m), t - t1)
 
     def latest_force_bds_n(self) -> tuple[float, float, float]:
@@ -458,9 +489,9 @@ class TruthProcess(SpawnedWorker):
     def set_q(self, q_m) -> None:
         self._sin.write([float(v) for v in q_m[:3]])
 
-    def read(self, now_s: float | None = None) -> TruthReading | None:
-        """Interpolated truth at ``now_s`` (time.monotonic()), as :meth:`TruthThread.read`; None before the
-        first solve."""
+    def read(self, now_s: float | None = None, q_m=None) -> TruthReading | None:
+        """Truth at ``now_s`` (time.monotonic()) for the applied command ``q_m``, as :meth:`TruthThread.read`;
+        None before the first solve."""
         _, o = self._sout.read()
         s0, s1 = o[:_SAMPLE], o[_SAMPLE:2 * _SAMPLE]
         t1 = s1[0]
@@ -472,7 +503,13 @@ class TruthProcess(SpawnedWorker):
         else:
             a = min(1.0, max(0.0, (t - t1) / max(t1 - s0[0], 1e-9)))
         lerp = lambda i: tuple((1.0 - a) * s0[i + k] + a * s1[i + k] for k in range(3))  # noqa: E731
-        return TruthReading(lerp(1), lerp(4), lerp(7), lerp(10), lerp(13), t - t1)
+        b = _path_fraction(s0[13:16], s1[13:16], q_m)
+        if b is None:
+            defl, rot = lerp(1), lerp(4)
+        else:
+            along = lambda i: tuple(s1[i + k] + b * (s1[i + k] - s0[i + k]) for k in range(3))  # noqa: E731
+            defl, rot = along(1), along(4)
+        return TruthReading(defl, rot, lerp(7), lerp(10), lerp(13), t - t1)
 
     def latest_force_bds_n(self) -> tuple[float, float, float]:
         _, o = self._sout.read()

@@ -303,6 +303,35 @@ def test_truth_thread_interpolates_between_solves():
     assert st["solves"] >= 3 and st["errors"].get("ParameterError", 0) >= 1
 
 
+def test_truth_reading_follows_the_current_command_along_the_path():
+    """The pose offset for the plant's current q, carried along the last two solves' path: at a q one
+    step beyond them it is far closer to the exact truth there than the time-interpolated offset (which
+    still shows the older solves); the forces stay interpolated in time (paired with their q).  (The
+    process's reading is checked live: tests/test_teleop_compensation.py.)"""
+    truth = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
+    exact = TL.LoadedTruth(GEOM, KAPPA, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
+    th = TL.TruthThread(truth, 200.0)
+    qs = [TC.circular_q(_b(30 + 0.2 * k, 15 + 0.5 * k), GEOM, KAPPA) for k in range(3)]
+    for q in qs[:2]:
+        th.set_q(q)
+        th.step()
+    t1 = th._samples[1][0]
+    ahead = exact.solve(qs[2])
+    on_path = th.read(t1, q_m=qs[2])
+    in_time = th.read(t1)
+    err_path = np.abs(np.array(on_path.deflection_rotvec) - ahead.deflection_rotvec).max()
+    err_time = np.abs(np.array(in_time.deflection_rotvec) - ahead.deflection_rotvec).max()
+    assert err_path < 0.05 * err_time
+    assert np.abs(np.array(on_path.deflection_m) - ahead.deflection_m).max() < \
+        0.05 * np.abs(np.array(in_time.deflection_m) - ahead.deflection_m).max()
+    assert on_path.tau_n == in_time.tau_n and on_path.q_m == in_time.q_m
+    # at the latest solve's own command: exactly that solve
+    at_q1 = th.read(t1, q_m=qs[1])
+    assert np.allclose(at_q1.deflection_m, th._samples[1][1].deflection_m, atol=1e-15)
+    assert TL._path_fraction(qs[0], qs[1], qs[1] + 10 * (qs[1] - qs[0])) == 2.0  # clamped
+    assert TL._path_fraction(qs[1], qs[1], qs[2]) == 0.0
+
+
 # ---------------------------------------------------------------------------
 # The compensator thread
 # ---------------------------------------------------------------------------

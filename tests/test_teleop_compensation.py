@@ -16,10 +16,9 @@ import sys
 import pytest
 
 ROBOT = "robots/xu_simaan_7p5mm.toml"
-#: Live, the compensation must never make the load error worse (beyond this noise margin).  How much better it
-#: makes it depends on the CPU left to the 100 Hz compensator: 2.3x here at load average 3.7, 1.06x at 5
-#: (README); offline, in lock-step with the truth, 27-54x (tests/test_compensation.py).
-SESSION_RATIO = 1.1
+#: Live, the compensated load error must be below this fraction of the plain one: at least 2x better, where
+#: 15-17x was measured (README, bench/bench_compensation_live.py), with margin for a busy CI machine.
+SESSION_RATIO = 0.5
 #: Without a load, compensation may not move the tip by more than this (rad): far below the tracker's 0.2 deg.
 NULL_EFFECT_RAD = math.radians(0.02)
 
