@@ -490,7 +490,7 @@ class _Problem:
     resolution: Resolution | None = None  #: objective of Eq. (23), or None (square problem)
     #: The last row and last column are a shot: the column (alpha) is moved until the row
     #: meets its target, the other rows and the optimality of Eq. (23) being taken at fixed
-    #: column (the paper's position restoration, solved in one loop; see _shot_step).
+    #: column (the paper's position restoration, solved in one loop; see _Shot).
     shoot: bool = False
 
     def __post_init__(self):

@@ -122,9 +122,10 @@ ROTATION_WEIGHT_M_PER_RAD = 0.02
 STATUS_PERIOD_TICKS = 50  # 20 Hz
 #: --compensate: a correction older than this (s), or computed for a command farther than this from the
 #: current one (m, any secondary), is not applied.  Along the default circle under 0.5 N the correction
-#: (10-20 um) changes by about 2.7 % of the command's change, so 0.15 mm of drift costs at most ~4 um of
-#: it: a compensator stalled for 100-250 ms (seen on a loaded 2-core machine) then still helps, where a
-#: pure age limit of 0.1 s dropped the correction to zero.
+#: (10-20 um) changes by about 2.7 % of the command's change: a correction lags its command by ~0.1 mm
+#: (40 ms), costing ~3 um, and only a stalled compensator lets the drift approach 1 mm (~0.4 s of the
+#: circle), where the stale correction's error grows towards its own size.  A 0.15 mm limit (~60 ms of the
+#: circle) left 40 % of a recorded session's commands uncorrected whenever the compensator lagged.
 COMPENSATION_MAX_AGE_S = 0.5
 COMPENSATION_MAX_DRIFT_M = 1.0e-3
 #: --compensate works on commands bent at least this much (rad); straighter ones get no correction.
