@@ -66,11 +66,12 @@ __all__ = [
 LOADED_TOL = 1e-12
 #: A solve whose residual stops decreasing below this (ill-conditioned Jacobian) is converged.
 ROUNDING_TOL = 1e-10
-#: A solve that stalls with a backbone's end-disk moment ~0 is converged once its scaled residual is
-#: below this (1e-6 of the row scales: 30 nm in a 30 mm length, 1e-6 of EI / L^2 in a force).  With
-#: |m| below ~1e-7 of the other moments the turning angle of the Table 2 integrals meets alpha, and
-#: rows and partials lose their digits to cancellation (NaN from ~1e-8): Newton stalls there at ~1e-7
-#: though the shape is smooth through m = 0 (tested against an ODE integration).
+#: A solve that stalls with a backbone's end-disk moment ~0, or its base curvature ~0, is converged once
+#: its scaled residual is below this (1e-6 of the row scales: 30 nm in a 30 mm length, 1e-6 of EI / L^2
+#: in a force).  With |m| below ~1e-7 of the other moments the turning angle of the Table 2 integrals
+#: meets alpha, and rows and partials lose their digits to cancellation (NaN from ~1e-8); with the base
+#: curvature ~0 the solution sits on a fold, where the rows go as the square root of the distance to
+#: it.  Newton stalls at 1e-8..1e-6 there though the shape is smooth (both tested against the ODE).
 KINK_TOL = 1e-6
 #: "~0": below this fraction of the subsegment's largest end-disk moment.
 KINK_MOMENT_FRACTION = 1e-4
@@ -852,7 +853,8 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
         resid = float(np.abs(c).max())
         history.append(resid)
         if it > _STALL_ITER and resid > ROUNDING_TOL and resid > 0.1 * history[-_STALL_ITER - 1]:
-            if resid < KINK_TOL and opt < OPTIMALITY_TOL and _tip_moment_vanishes(u):
+            if resid < KINK_TOL and opt < OPTIMALITY_TOL and (
+                    _tip_moment_vanishes(u) or _on_base_fold(prob.base_curvature)):
                 return u, it, resid, lam
             raise ConvergenceError("loaded subsegment solve stalled", resid, it, float(u[12]))
     raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
@@ -927,6 +929,15 @@ def _onto_folds(prob: "_Problem", u, u_new, base_curvature, folds, flip=()) -> t
             break
         u_new[ci] += (Gs.T @ lam) * cs
     return u_new, {j: w[j] > 0.0 for j in folds}
+
+
+def _on_base_fold(base_curvature) -> bool:
+    """Whether a backbone's base curvature is ~0 (below _ON_FOLD_FRACTION of the largest): the iterate on
+    a fold, where the rows go as sqrt of the distance to it and Newton stalls (see KINK_TOL)."""
+    if base_curvature is None:
+        return False
+    M0 = np.abs(np.asarray(base_curvature[0], float)).ravel()
+    return bool(np.all(np.isfinite(M0)) and M0.min() <= _ON_FOLD_FRACTION * M0.max())
 
 
 def _tip_moment_vanishes(u) -> bool:

@@ -578,3 +578,41 @@ def test_turning_point_through_the_base_in_one_newton_solve():
         assert abs(x - sol.chord_sps_m[j, 0]) / scale < 1e-8 and abs(th + sol.alpha_rad) < 1e-8
         crossed += sol.turn_base[j] != turn[j]
     assert crossed >= 1  # the sweep took the turning point through the base
+
+
+def test_solution_on_a_base_fold_against_ode():
+    """The load where a backbone's base curvature is zero at the equilibrium (brentq on it): the rows go
+    as the square root of the distance to the fold there, Newton stalls below loads.KINK_TOL, the solve
+    is still converged, and the shape agrees with the ODE integration."""
+    from scipy.optimize import brentq
+
+    g = cbr.SubsegmentGeometry()
+    s0 = u0 = turn = j = None
+    for delta_deg in np.arange(0.0, 360.0, 5.0):  # a plane where one base curvature is small
+        s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
+        u0 = loads._u_from_unloaded(s0)
+        turn = tuple(bool(v) for v in s0.turning)
+        rows, J = loads._evaluate(u0, g, turn, PlanarWrench())
+        M0 = loads._base_curvature(u0, rows, J, g)[0]
+        j = int(np.argmin(np.abs(M0)))
+        if abs(M0[j]) < 0.05 * np.abs(M0).max() and j < 3:
+            break
+    L = s0.length_m[:3]
+
+    def signed_m0(fy):
+        sol = loads.deflect(L, PlanarWrench((0.0, fy)), g, start=s0)
+        u = sol.as_vector()
+        rows, J = loads._evaluate(u, g, sol.turn_base, sol.wrench)
+        return float(loads._base_curvature(u, rows, J, g)[0][j])
+
+    fs = np.linspace(-0.6, 0.6, 13)
+    vals = [signed_m0(float(f)) for f in fs]
+    k = next(i for i in range(12) if vals[i] * vals[i + 1] < 0)
+    fy = brentq(signed_m0, fs[k], fs[k + 1], xtol=1e-15, rtol=1e-15)
+    sol = loads.deflect(L, PlanarWrench((0.0, fy)), g, start=s0)
+    assert sol.residual < loads.KINK_TOL
+    for b in range(4):
+        x, y, th, kk = _integrate(sol.force_sps_n[b], sol.m_nm[b], sol.chord_sps_m[b], g.EI[b], sol.length_m[b])
+        scale = float(np.linalg.norm(sol.chord_sps_m[b]))
+        assert abs(x - sol.chord_sps_m[b, 0]) / scale < 1e-7 and abs(y - sol.chord_sps_m[b, 1]) / scale < 1e-7
+        assert abs(th + sol.alpha_rad) < 1e-7
