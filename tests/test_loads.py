@@ -546,13 +546,10 @@ def test_end_disk_moment_through_zero_against_ode():
         assert abs(th + sol.alpha_rad) < 1e-8
 
 
-def test_turning_point_through_the_base_in_one_newton_solve():
-    """Under the load a backbone's turning point passes its base (its base curvature changes sign):
-    the step that leaves the domain is bent back onto it (loads._onto_folds), so the full load is
-    reached in one Newton solve from the unloaded state; the result is checked against the ODE."""
-    g = cbr.SubsegmentGeometry()
-    found = None
-    for delta_deg in np.arange(0.0, 360.0, 5.0):  # find a plane where one base curvature is small
+def _near_a_base_fold(g):
+    """(unloaded state, its unknowns, flags, backbone) at 23 deg in the first plane (5 deg steps) where a
+    secondary's base curvature is below 5 % of the largest: a load then takes it through its fold."""
+    for delta_deg in np.arange(0.0, 360.0, 5.0):
         s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
         u0 = loads._u_from_unloaded(s0)
         turn = tuple(bool(v) for v in s0.turning)
@@ -560,10 +557,16 @@ def test_turning_point_through_the_base_in_one_newton_solve():
         M0 = loads._base_curvature(u0, rows, J, g)[0]
         j = int(np.argmin(np.abs(M0)))
         if abs(M0[j]) < 0.05 * np.abs(M0).max() and j < 3:
-            found = (s0, u0, turn, j)
-            break
-    assert found is not None
-    s0, u0, turn, j = found
+            return s0, u0, turn, j
+    raise AssertionError("no plane near a base fold")
+
+
+def test_turning_point_through_the_base_in_one_newton_solve():
+    """Under the load a backbone's turning point passes its base (its base curvature changes sign):
+    the step that leaves the domain is bent back onto it (loads._onto_folds), so the full load is
+    reached in one Newton solve from the unloaded state; the result is checked against the ODE."""
+    g = cbr.SubsegmentGeometry()
+    s0, u0, turn, j = _near_a_base_fold(g)
     rows_i = loads._R_EQ + (loads._R_QD,) + loads._R_COMP + (loads._R_LP,) + loads._R_LS
     targets = np.zeros(14)
     targets[11:14] = s0.length_m[:3]
@@ -587,16 +590,7 @@ def test_solution_on_a_base_fold_against_ode():
     from scipy.optimize import brentq
 
     g = cbr.SubsegmentGeometry()
-    s0 = u0 = turn = j = None
-    for delta_deg in np.arange(0.0, 360.0, 5.0):  # a plane where one base curvature is small
-        s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
-        u0 = loads._u_from_unloaded(s0)
-        turn = tuple(bool(v) for v in s0.turning)
-        rows, J = loads._evaluate(u0, g, turn, PlanarWrench())
-        M0 = loads._base_curvature(u0, rows, J, g)[0]
-        j = int(np.argmin(np.abs(M0)))
-        if abs(M0[j]) < 0.05 * np.abs(M0).max() and j < 3:
-            break
+    s0, _, _, j = _near_a_base_fold(g)
     L = s0.length_m[:3]
 
     def signed_m0(fy):
