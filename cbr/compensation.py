@@ -350,11 +350,6 @@ def rotate_plane(w: PlanarWrench, delta_from: float, delta_to: float) -> PlanarW
     return PlanarWrench((w.force_n[0], fy_to), m_to)
 
 
-def _wrap(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _check3(name, v) -> np.ndarray:
     a = np.asarray(v, float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -419,10 +414,8 @@ def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 
     """Newton for a square :class:`_TargetProblem` from a valid point: chord iterations (the last
     Jacobian's inverse) below ``_CHORD_BELOW``, step halving where a backbone is not real, the
     turning-point flags predicted along each step.  Returns (u, iterations, residual, None)."""
-    residual = prob.residual
-
     u = np.array(u0, float)
-    c, Js = residual(u)
+    c, Js = prob.residual(u)
     if c is None:
         raise ConvergenceError("restoration start outside the domain of real backbones", math.nan, 0, float(u[12]))
     resid, resid_prev, Jinv = float(np.abs(c).max()), math.inf, None
@@ -443,18 +436,14 @@ def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 
             bc, turn = prob.base_curvature, prob.turn_base
             prob.turn_base = prob.predict_turn_base(u_new - u)
             if chord:
-                c_new, Js_new = residual(u_new, False)
+                c_new, Js_new = prob.residual(u_new, False)
                 if c_new is not None and float(np.abs(c_new).max()) < 0.5 * resid:
                     prob.base_curvature = bc
                     break
                 chord = False
-            c_new, Js_new = residual(u_new)
-            if c_new is None:  # a base fold? (cbr.loads.fold_candidates)
-                for u_f, prob.turn_base in _L.fold_candidates(prob, u, u_new, bc):
-                    c_new, Js_new = residual(u_f)
-                    if c_new is not None:
-                        u_new = u_f
-                        break
+            c_new, Js_new = prob.residual(u_new)
+            if c_new is None:  # a base fold?
+                u_new, c_new, Js_new = _L.retry_on_folds(prob, u, u_new, bc)
             if c_new is not None and float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8):
                 break
             prob.base_curvature, prob.turn_base = bc, turn
@@ -539,7 +528,7 @@ class Compensator:
                 u0, turn = prev.restored.as_vector(), prev.restored.turn_base
                 # the plane held at the command's delta: the previous one taken next to it (the unloaded
                 # solve wraps delta into [-pi, pi); a 2 pi jump made the warm start useless)
-                u0[_L._C_D] = bd.delta_rad + _wrap(u0[_L._C_D] - bd.delta_rad)
+                u0[_L._C_D] = bd.delta_rad + _L.wrap_angle_rad(u0[_L._C_D] - bd.delta_rad)
             else:
                 u0, turn = _L._u_from_unloaded(bd.solution), tuple(bool(v) for v in bd.solution.turning)
             try:

@@ -218,11 +218,6 @@ def _model_problem(geom: SubsegmentGeometry, turn, wrench: PlanarWrench, lengths
     return _L._Problem(geom, tuple(turn), wrench, _MODEL_ROWS, tuple(range(14)), targets)
 
 
-def _residual(prob, u, jacobian: bool = True):
-    """prob.residual(u) (a point outside the domain of real backbones gives (None, None))."""
-    return prob.residual(u, jacobian)
-
-
 def _linearise(prob, c, Js, Jinv=None):
     """At the current iterate: (X = Js^-1 [c, Jw_s], cs, G = d tau / d w (3, 3)); ``Jinv``: Js^-1 if known."""
     Jw = np.zeros((14, 3))
@@ -240,7 +235,7 @@ def tau_sensitivity(state: LoadedSubsegment) -> np.ndarray:
     Exact (implicit function theorem on the 14 rows with their analytic Jacobian).
     """
     prob = _model_problem(state.geometry, state.turn_base, state.wrench, state.length_m[:3])
-    c, Js = _residual(prob, state.as_vector())
+    c, Js = prob.residual(state.as_vector())
     if c is None:
         raise ParameterError("state", "outside the model's domain", "a loaded equilibrium of cbr.loads")
     return _linearise(prob, c, Js)[2]
@@ -326,7 +321,7 @@ class WrenchEstimator:
         free = self.free
         scale = np.array([1.0, 1.0, geom.length_m])[free]
         wprior = np.array([*self.prior.force_n, self.prior.moment_nm])[free] / scale
-        c, Js = _residual(prob, u)
+        c, Js = prob.residual(u)
         if c is None:
             raise EstimationError("start outside the model's domain", math.nan, 0, prob.wrench, float(u[12]))
         resid = float(np.abs(c).max())
@@ -364,17 +359,13 @@ class WrenchEstimator:
                 prob.turn_base = prob.predict_turn_base(u_new - u)
                 prob.wrench = PlanarWrench((float(w_new[0]), float(w_new[1])), float(w_new[2]))
                 if chord:
-                    c_new, Js_new = _residual(prob, u_new, jacobian=False)
+                    c_new, Js_new = prob.residual(u_new, jacobian=False)
                     if c_new is not None and float(np.abs(c_new).max()) < 0.5 * resid:
                         break
                     chord = False
-                c_new, Js_new = _residual(prob, u_new)
-                if c_new is None:  # a base fold? (cbr.loads.fold_candidates)
-                    for u_f, prob.turn_base in _L.fold_candidates(prob, u, u_new, bc_now):
-                        c_new, Js_new = _residual(prob, u_f)
-                        if c_new is not None:
-                            u_new = u_f
-                            break
+                c_new, Js_new = prob.residual(u_new)
+                if c_new is None:  # a base fold?
+                    u_new, c_new, Js_new = _L.retry_on_folds(prob, u, u_new, bc_now)
                 if c_new is not None:
                     break
                 prob.base_curvature, prob.turn_base = bc_now, turn_now

@@ -59,6 +59,8 @@ __all__ = [
     "TARGETS",
     "LOADED_TOL",
     "KINK_TOL",
+    "wrap_angle_rad",
+    "angle_step_rad",
     "BUCKLING_MARGIN",
 ]
 
@@ -838,11 +840,7 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
                 chord = False
             c_new, Js_new = prob.residual(u_new)
             if c_new is None:  # out of the domain by a fold? the step bent back onto it
-                for u_f, prob.turn_base in fold_candidates(prob, u, u_new, bc_now):
-                    c_new, Js_new = prob.residual(u_f)
-                    if c_new is not None:
-                        u_new = u_f
-                        break
+                u_new, c_new, Js_new = retry_on_folds(prob, u, u_new, bc_now)
             if c_new is not None and (float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8) or t < 1e-3):
                 break
             t *= 0.5
@@ -860,6 +858,18 @@ def _solve(prob: _Problem, u0, max_iter: int = _MAX_ITER):
     raise ConvergenceError("loaded subsegment solve did not converge", resid, max_iter, float(u[12]))
 
 
+def retry_on_folds(prob: "_Problem", u, u_new, base_curvature, residual=None):
+    """A line search's trial ``u_new`` left the domain: the first of :func:`fold_candidates` that is
+    real, as ``(u_f, c, J)`` of ``residual`` (default ``prob.residual``) with ``prob.turn_base`` set to
+    its flags, else ``(u_new, None, None)``."""
+    residual = residual or prob.residual
+    for u_f, prob.turn_base in fold_candidates(prob, u, u_new, base_curvature):
+        c, J = residual(u_f)
+        if c is not None:
+            return u_f, c, J
+    return u_new, None, None
+
+
 def fold_candidates(prob: "_Problem", u, u_new, base_curvature) -> list:
     """For a Newton trial point ``u_new`` (from ``u``, where the base curvatures and their partials were
     ``base_curvature``) that left the domain of real backbones: points moved back onto it for the
@@ -867,7 +877,7 @@ def fold_candidates(prob: "_Problem", u, u_new, base_curvature) -> list:
     (empty when no backbone is near a fold): the predicted side of each fold, then, for a backbone on
     its fold, the other side too (a turning point cannot move into a backbone that is not inflectional).
     The solvers' line searches (here, cbr.estimation, cbr.compensation) try them before halving the
-    step; see :func:`_onto_folds`."""
+    step (:func:`retry_on_folds`); see :func:`_onto_folds`."""
     folds = _near_folds(prob, base_curvature)
     if not folds:
         return []
@@ -989,11 +999,16 @@ def _u_from_unloaded(s: SubsegmentSolution) -> np.ndarray:
 MAX_ANGLE_STEP_RAD = math.radians(3.0)
 
 
+def wrap_angle_rad(a):
+    """An angle (float or array, rad) in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def angle_step_rad(u_new, u_old, cols=(_C_A, _C_D)) -> float:
     """The largest change of the angles ``cols`` between two unknown vectors, each taken modulo 2 pi
     (a bending plane may come back wrapped: delta and delta - 2 pi are one plane)."""
     d = np.asarray(u_new, float)[list(cols)] - np.asarray(u_old, float)[list(cols)]
-    return float(np.abs((d + math.pi) % (2.0 * math.pi) - math.pi).max())
+    return float(np.abs(wrap_angle_rad(d)).max())
 
 
 def _homotopy(make_problem, u0, fail):

@@ -157,11 +157,6 @@ def rotvec_of(R: np.ndarray) -> np.ndarray:
     return w * (0.5 * ang / s) if s > 1e-12 else 0.5 * w
 
 
-def _wrap(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _rotmat(v) -> np.ndarray:
     v = np.asarray(v, float)
     th = float(np.linalg.norm(v))
@@ -249,7 +244,7 @@ class LoadedTruth:
         start = self._prev if self._prev is not None else s0
         if isinstance(start, LoadedSubsegment) and (
                 np.abs(start.length_m[:3] - L).max() > _L._WARM_LENGTH_M
-                or abs(_wrap(s0.delta_rad - self._prev_delta0)) > _PLANE_JUMP_RAD):
+                or abs(_L.wrap_angle_rad(s0.delta_rad - self._prev_delta0)) > _PLANE_JUMP_RAD):
             start = s0  # far from the previous state (a jump after a stall, a near-straight plane turning)
         p, R, delta = p0, R0, s0.delta_rad
         if isinstance(start, LoadedSubsegment):
@@ -257,7 +252,7 @@ class LoadedTruth:
             # the previous state turned with the command's plane: its load-induced turn of the plane kept,
             # delta wrapped next to this command's (an unturned start more than 3 deg off would be refused
             # by deflect's angle-step guard and end in slow homotopies)
-            delta = s0.delta_rad + _wrap(start.delta_rad - self._prev_delta0)
+            delta = s0.delta_rad + _L.wrap_angle_rad(start.delta_rad - self._prev_delta0)
             start = replace(start, delta_rad=delta)
         w, oop, f = self._planar(p, R, delta)
         it = 0
