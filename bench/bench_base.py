@@ -3,7 +3,7 @@
 Run:  python bench/bench_base.py [--repeats N]
 
 Robots: the UR5 of example-robot-data (6-DoF base, needs the wheel) and the
-shipped 4-DoF stage (robots/base/stage4.urdf), each carrying the two-segment
+shipped 4-DoF stage (cbr/robots/base/stage4.urdf), each carrying the two-segment
 robot robots/two_segment_4p2mm.toml (circular model).  Prints medians over
 ``--repeats`` timed calls (each the mean of a batch, after a warm-up) and
 their ratios to the budgets of issue 5: FK + Jacobian <= 30 us (6-DoF base,
@@ -23,9 +23,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import cbr  # noqa: E402
-from cbr.base import cmeel_share_file, shipped_base_urdf  # noqa: E402
-from cbr.ik import DifferentialIK  # noqa: E402
-from cbr.wholebody import WholeBodyRobot  # noqa: E402
+from cbr.kinematics.base import cmeel_share_file, shipped_base_urdf  # noqa: E402
+from cbr.kinematics.ik import DifferentialIK  # noqa: E402
+from cbr.kinematics.wholebody import WholeBodyRobot  # noqa: E402
 
 FK_BUDGET_US = 30.0
 IK_BUDGET_US = 100.0
@@ -47,7 +47,7 @@ def median_us(fn, repeats: int, batch: int = 200) -> float:
 
 
 def bench(name: str, urdf: Path, frame: str, q_base: np.ndarray, repeats: int) -> None:
-    desc = cbr.load_robot(ROOT / "robots" / "two_segment_4p2mm.toml")
+    desc = cbr.load_description(ROOT / "cbr" / "robots" / "two_segment_4p2mm.toml")
     robot = WholeBodyRobot.from_description(desc, urdf, frame, geometry=False)
     rng = np.random.default_rng(SEED)
     b = rng.uniform(-0.3, 0.3, (robot.n_segments, 2))

@@ -5,7 +5,7 @@
 Without ``--recording`` it first records a real uncalibrated session of ``--seconds`` (``teleop session
 --uncalibrated --record``, all its topics, derived channels included) into the temporary directory and
 reuses it on later runs.  Prints medians (ms): reading the recording into samples
-(:func:`teleop.calibration_log.read_calibration_samples`), the fit (:func:`cbr.calibration.fit_calibration`,
+(:func:`teleop.recording.samples.read_calibration_samples`), the fit (:func:`cbr.model.calibration.fit_calibration`,
 ordinary and robust), and the whole ``cbr calibrate FILE --json`` command as a user runs it (a new
 process: interpreter start and imports included).
 """
@@ -33,8 +33,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the session recorded (default 60)")
     ap.add_argument("--repeat", type=int, default=5)
     a = ap.parse_args()
-    from cbr.calibration import fit_calibration
-    from teleop.calibration_log import read_calibration_samples
+    from cbr.model.calibration import fit_calibration
+    from teleop.recording.samples import read_calibration_samples
 
     path = Path(a.recording) if a.recording else Path(tempfile.gettempdir()) / f"cbr-bench-calibrate-{a.seconds:g}s.mcap"
     if not path.is_file():

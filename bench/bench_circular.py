@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
-from cbr.circular import PAPER_CALIBRATION, circular_batch, circular_kinematics, circular_kinematics_psi
-from cbr.model import CircularSegment
-from cbr.multisegment import MultiSegmentRobot
-from cbr.segment import SegmentGeometry
+from cbr.model.circular import PAPER_CALIBRATION, circular_batch, circular_kinematics, circular_kinematics_psi
+from cbr.model.multisegment import MultiSegmentRobot
+from cbr.model.segment import SegmentGeometry
+from cbr.model.segment_models import CircularSegment
 
 REPEATS = 7
 

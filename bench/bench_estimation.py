@@ -9,7 +9,7 @@ Prints, for one subsegment (Table 1 geometry, mode-1 unloaded states, the contro
     the thread sees), and the truth's solve;
   * the truth thread's 1 kHz reading (interpolated between 200 Hz solves) against a solve per tick;
   * a 1 kHz loop's period error alone, with the compensation in a thread, in its own process;
-  * the offline acceptance (teleop.compensator.offline_trial): RMS tip errors with and without
+  * the offline acceptance (teleop.nodes.compensator.offline_trial): RMS tip errors with and without
     compensation under 0.5 N, and without load.
 Budget: estimation + restoration step median <= 5 ms.
 
@@ -26,11 +26,13 @@ import time
 import numpy as np
 
 import cbr
-from cbr import estimation as E
-from cbr import loads
-from cbr.loads import PlanarWrench
-from teleop import compensator as TC
-from teleop import tip_load as TL
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.subsegment import solve_subsegment
+from cbr.statics import estimation as E
+from cbr.statics import loads
+from cbr.statics.loads import PlanarWrench
+from teleop.nodes import compensator as TC
+from teleop.nodes import tip_load as TL
 
 BUDGET_MS = 5.0
 KAPPA = 1.169
@@ -39,14 +41,14 @@ SIGMA = 0.01
 
 def observability(g) -> None:
     print(f"singular values of d tau / d wrench (N/N; moment / L), mode-1 lengths, f = (0.1, -0.3) N (at zero "
-          f"load the mode-1 primary force is exactly 0, where cbr.loads' Cartesian partials are wrong); "
+          f"load the mode-1 primary force is exactly 0, where cbr.statics.loads' Cartesian partials are wrong); "
           f"std = {SIGMA} N / s_min")
     print(f"{'alpha':>6}{'delta':>7} | {'force only: s1':>15}{'s2':>7}{'std2 N':>8} | "
           f"{'3 comp: s1':>11}{'s2':>7}{'s3':>9}{'std3 N':>9}")
     for a in (5.0, 15.0, 30.0, 45.0, 60.0, 70.0):
         for d in (0.0, 15.0, 30.0, 45.0, 60.0):
             try:
-                s0 = cbr.solve_subsegment(math.radians(a), math.radians(d), g, cbr.mode1())
+                s0 = solve_subsegment(math.radians(a), math.radians(d), g, cbr.mode1())
             except cbr.FoldError as exc:
                 print(f"{a:>6.0f}{d:>7.0f} | past the mode-1 fold ({math.degrees(exc.alpha_fold_rad):.1f} deg)")
                 continue
@@ -59,7 +61,7 @@ def observability(g) -> None:
 
 
 def noise(g) -> None:
-    s0 = cbr.solve_subsegment(math.radians(30), math.radians(15), g, cbr.mode1())
+    s0 = solve_subsegment(math.radians(30), math.radians(15), g, cbr.mode1())
     st = loads.deflect(s0.length_m[:3], PlanarWrench((0.0, -0.5)), g, start=s0)
     for comps in (("fx", "fy"), ("fx", "fy", "m")):
         est = E.WrenchEstimator(g, SIGMA, comps).estimate(st.length_m[:3], E.tau_of(st))
@@ -221,7 +223,7 @@ def main() -> None:
                     "interpolation,jitter,acceptance")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) if args.skip else set()
-    g = cbr.SubsegmentGeometry()
+    g = SubsegmentGeometry()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for name, fun in (("observability", lambda: observability(g)), ("noise", lambda: noise(g)),
                       ("speed", lambda: speed(g, args.steps)), ("interpolation", lambda: interpolation(g)),

@@ -19,11 +19,12 @@ import argparse
 import math
 
 import numpy as np
-
 from timing import median_ms
 
 import cbr
-from cbr import loads
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.subsegment import solve_subsegment
+from cbr.statics import loads
 
 BUDGET_MS = 5.0
 BUDGET_N10_MS = 20.0
@@ -35,9 +36,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=30)
     args = ap.parse_args()
-    g = cbr.SubsegmentGeometry()
+    g = SubsegmentGeometry()
     res = cbr.mode2(g)
-    s0 = cbr.solve_subsegment(math.radians(30), math.radians(15), g, res)
+    s0 = solve_subsegment(math.radians(30), math.radians(15), g, res)
     w = loads.PlanarWrench((0.0, -0.5))
     L = s0.length_m[:3]
     d = loads.deflect(L, w, g, start=s0)
@@ -54,8 +55,8 @@ def main() -> None:
     for t in loads.TARGETS:
         rows.append((f"restore {t}", lambda t=t: loads.restore(s0.alpha_rad, s0.delta_rad, w, g, res, t, unloaded=s0),
                      BUDGET_MS))
-    from cbr import loads_segment as LS
-    from cbr.segment import SegmentGeometry, solve_segment
+    from cbr.model.segment import SegmentGeometry, solve_segment
+    from cbr.statics import segment_loads as LS
 
     for n in (2, 10):
         G = SegmentGeometry.uniform(n, 30e-3 / n)

@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import cbr  # noqa: E402
-from teleop import DEFAULT_ROBOT_FILE  # noqa: E402
+from cbr.robots import DEFAULT_ROBOT  # noqa: E402
 from teleop import messages as msg  # noqa: E402
 from teleop.transport import TOPIC_Q_CMD, Node, free_port, key_prefix, loopback_endpoint, make_config, open_session  # noqa: E402
 
@@ -82,10 +82,10 @@ def _period_figures(stamps: np.ndarray, last: int | None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=600.0)
-    ap.add_argument("--robot", default=DEFAULT_ROBOT_FILE)
+    ap.add_argument("--robot", default=DEFAULT_ROBOT)
     ap.add_argument("--json", metavar="PATH")
     a = ap.parse_args()
-    desc = cbr.load_robot(a.robot)
+    desc = cbr.load_description(a.robot)
     names = ("bench",) + NODES
     ports = {n: free_port() for n in names}
 
@@ -140,7 +140,7 @@ def main() -> int:
     result = {"seconds": a.seconds, "minutes": minutes, "rss_growth_mb": growth,
               "miss_fraction_first_minute": first["miss_fraction"], "miss_fraction_last_minute": end["miss_fraction"],
               "exit_codes": {n: p.returncode for n, p in procs.items()}}
-    print(f"memory growth after the first minute: " + ", ".join(f"{n} {v:+.1f} MB" for n, v in growth.items())
+    print("memory growth after the first minute: " + ", ".join(f"{n} {v:+.1f} MB" for n, v in growth.items())
           + f" (target < {MEMORY_GROWTH_TARGET_MB:.0f} MB each)")
     print(f"deadline misses (periods over 2 ms): first minute {100 * first['miss_fraction']:.4f} %, "
           f"last minute {100 * end['miss_fraction']:.4f} %, all minutes "

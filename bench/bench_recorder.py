@@ -3,7 +3,7 @@
     python bench/bench_recorder.py [--runs 3] [--seconds 10] [--messages 200000] [--skip-session]
 
 * **writer** offline: session-like traffic (1 kHz state and command, 500 Hz master, 60 Hz tracker, 20 Hz
-  status) through :class:`teleop.recorder.RecordingWriter` into a file, raw messages per second of wall
+  status) through :class:`teleop.nodes.recorder.RecordingWriter` into a file, raw messages per second of wall
   time, with the derived channels (the default, 100 Hz) and without; mcap's own ``Writer`` for reference.
   Target: >= 100 k messages/s.
 * **control ticks** with and without recording: whole ``teleop session`` runs alternately with and
@@ -21,7 +21,6 @@ take the CPUs away, and the tails then measure them.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import statistics
@@ -37,10 +36,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 from replay_helpers import PREFIX, synthetic_stream  # noqa: E402
-from teleop.recorder import RecordingWriter  # noqa: E402
+
+from teleop.nodes.recorder import RecordingWriter  # noqa: E402
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session  # noqa: E402
 
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 
 
 def _load() -> float:
@@ -117,7 +117,7 @@ def bench_control(seconds: float, runs: int, record_path: str) -> dict:
 
 _BARE = """
 import sys, time
-from teleop.replay import _replay_thread_setup, SPIN_NS
+from teleop.tools.replay import _replay_thread_setup, SPIN_NS
 from teleop.clock import realtime_setup
 realtime_setup("replay")
 _replay_thread_setup()
@@ -150,7 +150,7 @@ def bench_bare(n: int) -> dict:
 
 def bench_replay(path: str, runs: int) -> list[dict]:
     """Replay ``path`` at rate 1 (a process) to a callback subscriber here; both timing errors (us)."""
-    from teleop.recover import open_scanner
+    from teleop.recording.reader import open_scanner
 
     fh, sc = open_scanner(path)
     log = {}

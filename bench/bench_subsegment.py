@@ -22,12 +22,12 @@ import sys
 import time
 
 import numpy as np
-
-from timing import median_ms
 from scipy.optimize import minimize
+from timing import median_ms
 
-from cbr import SubsegmentGeometry, mode1, mode2, solve_subsegment
-from cbr.subsegment import _objective, _scales, circular_guess, reduced_constraints
+from cbr import mode1, mode2
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.subsegment import _objective, _scales, circular_guess, reduced_constraints, solve_subsegment
 
 DEG = math.pi / 180.0
 

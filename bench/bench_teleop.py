@@ -25,9 +25,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import cbr  # noqa: E402
 from teleop import messages as msg  # noqa: E402
-from teleop.master import ScriptedDevice  # noqa: E402
-from teleop.plant import PlantOptions, TruePlant  # noqa: E402
-from teleop.slave import SlaveController, SlaveOptions, build_controller_robot  # noqa: E402
+from teleop.nodes.master import ScriptedDevice  # noqa: E402
+from teleop.nodes.plant import PlantOptions, TruePlant  # noqa: E402
+from teleop.nodes.slave import SlaveController, SlaveOptions, build_controller_robot  # noqa: E402
 
 MS = 1_000_000
 
@@ -62,7 +62,7 @@ def bench_compute(robot_file: str, n: int = 5000) -> dict:
 
 
 def bench_plant(robot_file: str, n: int = 5000) -> dict:
-    desc = cbr.load_robot(robot_file)
+    desc = cbr.load_description(robot_file)
     t0 = time.perf_counter()
     plant = TruePlant(desc, PlantOptions(), log=open(os.devnull, "w"))
     build = time.perf_counter() - t0
@@ -153,7 +153,7 @@ def bench_session(robot_file: str, seconds: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--robot", default="robots/xu_simaan_7p5mm.toml")
+    ap.add_argument("--robot", default="xu-simaan-7.5mm")
     ap.add_argument("--reference-seconds", type=float, default=10.0,
                     help="length of the bare reference loop run before the session (0: none)")
     a = ap.parse_args()

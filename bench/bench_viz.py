@@ -36,8 +36,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import cbr  # noqa: E402
 from teleop import messages as msg  # noqa: E402
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE  # noqa: E402
-from teleop.viz import (CHROMIUM_ARGS, Frame, MeshcatClient, MeshcatServer, RobotScene, VizNode,  # noqa: E402
-                        chromium_screenshot)
+from teleop.viz import CHROMIUM_ARGS, Frame, MeshcatClient, MeshcatServer, RobotScene, VizNode, chromium_screenshot  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
@@ -107,7 +106,7 @@ def bench_session(seconds: float, robot: str, viz: bool = True) -> dict:
 
 
 def write_screenshot(png: str) -> None:
-    desc = cbr.load_robot(os.path.join(ROOT, "robots", "two_segment_4p2mm.toml"))
+    desc = cbr.load_description("two-segment-4.2mm")
     srv = MeshcatServer(0)
     try:
         scene = RobotScene(desc, MeshcatClient(srv.zmq_url, web_url=srv.web_url))
@@ -133,7 +132,7 @@ def write_screenshot(png: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--robot", default=os.path.join(ROOT, "robots", "xu_simaan_7p5mm.toml"))
+    ap.add_argument("--robot", default="xu-simaan-7.5mm")
     ap.add_argument("--browser", action="store_true", help="also with headless Chromium showing the page")
     ap.add_argument("--session", action="store_true", help="also a teleop session --viz of --seconds")
     ap.add_argument("--screenshot", metavar="PNG", help="write a picture of the scene and exit")
@@ -141,7 +140,7 @@ def main() -> None:
     if a.screenshot:
         write_screenshot(a.screenshot)
         return
-    desc = cbr.load_robot(a.robot)
+    desc = cbr.load_description(a.robot)
     srv = MeshcatServer(0)
     rows = []
     try:

@@ -1,422 +1,269 @@
-"""Robot descriptions: TOML files (stdlib ``tomllib``) validated on load.
+"""The entry object: a whole robot (rigid base + segments) from its description, on either model.
 
-Every problem of a file is reported at once, each with its path
-(``segments[1].pitch_radius_mm``), the value found and the allowed range or
-type; unknown keys are errors.  Units are in the key names (mm, deg, GPa);
-the loaded :class:`RobotDescription` is SI.  Layout of a file::
+>>> import cbr
+>>> robot = cbr.load_robot("xu-simaan-7.5mm")                 # circular model, the controller's calibration
+>>> b = [cbr.bending_vector_from_psi(*map(math.radians, (60.0, 15.0)))]   # (K, 2) rad
+>>> q = robot.q_m(b)                                           # (K, 3) m
+>>> exact = robot.with_model("exact")
+>>> bool(abs(exact.bending_from_actuation(exact.q_m(b)).bending_rad - b).max() < 1e-9)
+True
 
-    schema_version = 1
-    name = "..."                       # required
-    description = "..."                # optional
-    illustrative = ["segments[0].limits.pull_stroke_mm", ...]   # values not from the paper
-
-    [base]                             # optional: the rigid base (issue: Pinocchio base)
-    urdf = "base/stage4.urdf"          # optional: URDF of the base, relative to this file
-    attach_frame = "cbr_mount"         # required with urdf: the frame carrying the BDS
-    position_mm = [0.0, 0.0, 0.0]      # pose of the BDS in the attach frame (in the world without urdf)
-    rpy_deg = [0.0, 0.0, 0.0]          # roll, pitch, yaw (x, y, z fixed axes)
-
-    [[segments]]                       # base to tip, segments[0] proximal
-    name = "..."                       # optional
-    subsegment_lengths_mm = [30.0]     # paper order: t = 1 (distal) first
-    pitch_radius_mm = 3.0
-    angular_positions_deg = [0.0, 120.0, 240.0]   # optional, default (0, 120, 240)
-    [segments.backbones]               # per backbone, order 1, 2, 3, p
-    youngs_modulus_gpa = [62.0, 62.0, 62.0, 62.0]
-    outer_diameter_mm = [0.889, 0.889, 0.889, 0.889]
-    inner_diameter_mm = [0.762, 0.762, 0.762, 0.762]
-    [segments.limits]
-    pull_stroke_mm = 6.0               # q >= -pull (backbone pulled in)
-    push_stroke_mm = 6.0               # q <= push
-    max_bending_deg = 75.0
-    [segments.calibration]             # the controller's Eq. (39)
-    kappa = 1.169
-    theta_lc_deg = 15.21
-    [segments.plant]                   # optional: the true plant (simulation)
-    kappa = 1.0
-    theta_lc_deg = 0.0
-    pitch_radius_mm = 3.0
-
-Routing of distal backbones through proximal segments: :mod:`cbr.multisegment`.
+A configuration is ``bending_rad`` (K, 2): one bending vector
+``(theta_x, theta_y)`` per segment, proximal first (:mod:`cbr.model.circular`),
+plus the base's joints ``q_base`` (Pinocchio's, ``nq``; default: the base's
+home).  Poses are ``transform_world_from_*`` (4, 4), m; Jacobians are spatial,
+rows ``(v, omega)`` in world axes (docs/conventions.md).  The exact model's
+solves and loads of one segment are reached through :meth:`Robot.exact_solution`,
+:meth:`Robot.deflect` and :meth:`Robot.restore`; the layers below
+(:mod:`cbr.model`, :mod:`cbr.statics`, :mod:`cbr.kinematics`) stay importable.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from .circular import CALIBRATION_OFFSET_TOL_RAD, THETA_0, Calibration
-from .errors import CbrError, ParameterError
-from .model import make_segment
-from .multisegment import MultiSegmentRobot, SegmentLimits
-from .params import Resolution, Tube
-from .segment import SegmentGeometry
+import numpy as np
 
-__all__ = [
-    "SCHEMA_VERSION",
-    "Problem",
-    "RobotFileError",
-    "SegmentDescription",
-    "RobotDescription",
-    "load_robot",
-    "parse_robot",
-]
+from cbr.description import RobotDescription, load_description
+from cbr.errors import ConvergenceError, ParameterError
+from cbr.kinematics.wholebody import WholeBodyKinematics, WholeBodyRobot
+from cbr.model.circular import Calibration
+from cbr.model.multisegment import LimitViolation, MultiSegmentRobot, SegmentLimits
+from cbr.model.segment import SegmentSolution
+from cbr.model.segment_models import MODELS, ExactSegment, Segment
+from cbr.robots import DEFAULT_ROBOT
+from cbr.statics.estimation import wrench_from_bds
+from cbr.statics.segment_loads import LoadedSegment, deflect_segment, restore_segment
 
-SCHEMA_VERSION = 1
-#: Smallest clearance between two tubes in a disk (mm) below which holes collide.
-MIN_HOLE_CLEARANCE_MM = 0.0
+__all__ = ["ActuationSolution", "Robot", "load_robot", "ACTUATION_TOL_M", "OUT_OF_PLANE_TOL"]
 
-
-@dataclass(frozen=True)
-class Problem:
-    """One problem in a description: ``path`` (``segments[1].pitch_radius_mm``), ``value``, ``allowed``."""
-
-    path: str
-    value: Any
-    allowed: str
-
-    def __str__(self) -> str:
-        return f"{self.path} = {self.value!r}: expected {self.allowed}"
-
-
-class RobotFileError(CbrError, ValueError):
-    """A robot description is invalid; ``problems`` lists every problem, ``source`` the file."""
-
-    def __init__(self, source: str, problems: list[Problem]):
-        self.source, self.problems = source, tuple(problems)
-        n = len(self.problems)
-        super().__init__(f"{source}: {n} problem{'s' if n != 1 else ''}: " + "; ".join(str(p) for p in self.problems))
+#: Gauss-Newton on q(b) stops when the step in the bending vector is below this (rad).
+ACTUATION_STEP_TOL_RAD = 1e-12
+#: A forward solve whose actuation the bend reproduces to within this (m) is consistent.
+ACTUATION_TOL_M = 1e-9
+#: Relative size of a wrench's out-of-plane part the planar statics refuse above.
+OUT_OF_PLANE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
-class SegmentDescription:
-    """One segment, SI; ``calibration`` is the controller's, ``plant_*`` the simulated plant's."""
+class ActuationSolution:
+    """The bend of every segment for given actuation ``q_m`` (the forward problem).
 
-    name: str
-    geometry: SegmentGeometry
-    angular_positions_rad: tuple[float, float, float]
-    limits: SegmentLimits
-    calibration: Calibration
-    plant_calibration: Calibration
-    plant_pitch_radius_m: float
+    ``bending_rad`` (K, 2) is the bend whose actuation under the robot's model
+    is nearest to the requested ``q_m`` (least squares); ``q_model_m`` (K, 3)
+    is that actuation and ``residual_m`` its largest difference from the
+    request: the part of ``q_m`` no bend reproduces under this model (for the
+    circular model, the redundant common mode of each segment).
+    """
+
+    bending_rad: np.ndarray
+    q_m: np.ndarray
+    q_model_m: np.ndarray
+    residual_m: float
+    iterations: int
+
+    @property
+    def consistent(self) -> bool:
+        """True when the model reproduces ``q_m`` to :data:`ACTUATION_TOL_M`."""
+        return self.residual_m <= ACTUATION_TOL_M
 
 
-@dataclass(frozen=True)
-class RobotDescription:
-    """A validated robot description (SI units); ``segments[0]`` is proximal."""
+class Robot:
+    """A robot of K segments on a rigid base, on the ``"circular"`` or ``"exact"`` segment model.
 
-    name: str
-    description: str
-    segments: tuple[SegmentDescription, ...]
-    base_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    base_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    illustrative: tuple[str, ...] = field(default_factory=tuple)
-    source: str = "<dict>"
-    #: absolute path of the base URDF, or None for a fixed base
-    base_urdf: str | None = None
-    #: the URDF frame the BDS is attached to (with ``base_urdf``)
-    base_attach_frame: str | None = None
+    ``plant=True`` builds the description's simulated plant (its calibration
+    and pitch radius) instead of the controller's model.  ``geometry=True``
+    also loads the base's visual geometry (for a viewer).
+    """
 
-    def build(self, model: str = "circular", plant: bool = False, resolution: Resolution | None = None) -> MultiSegmentRobot:
-        """The :class:`MultiSegmentRobot` of this description.
+    def __init__(self, description: RobotDescription, model: str = "circular", *, plant: bool = False,
+                 geometry: bool = False):
+        if not isinstance(description, RobotDescription):
+            raise ParameterError("description", description, "a cbr.description.RobotDescription (cbr.load_description)")
+        if model not in MODELS:
+            raise ParameterError("model", model, " or ".join(repr(m) for m in MODELS))
+        self.description = description
+        self.model = model
+        self.plant = bool(plant)
+        self.whole_body = WholeBodyRobot.from_description(description, model=model, plant=plant, geometry=geometry)
 
-        ``model``: "circular" or "exact"; ``plant=True`` uses the plant's
-        calibration and pitch radius instead of the controller's.
+    # ------------------------------------------------------------------ what it is
+
+    @property
+    def name(self) -> str:
+        return self.description.name
+
+    @property
+    def continuum(self) -> MultiSegmentRobot:
+        """The segments chained on the BDS (:class:`cbr.model.multisegment.MultiSegmentRobot`)."""
+        return self.whole_body.continuum
+
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        return self.continuum.segments
+
+    @property
+    def n_segments(self) -> int:
+        return self.continuum.n_segments
+
+    @property
+    def nq_base(self) -> int:
+        return self.whole_body.nq_base
+
+    @property
+    def nv(self) -> int:
+        """Velocity dimension: the base's ``nv`` plus two per segment."""
+        return self.whole_body.nv
+
+    @property
+    def limits(self) -> tuple[SegmentLimits, ...]:
+        return self.continuum.limits
+
+    @property
+    def calibration(self) -> tuple[Calibration, ...]:
+        """Per segment, the calibration this model uses (the plant's with ``plant=True``)."""
+        return tuple(s.plant_calibration if self.plant else s.calibration for s in self.description.segments)
+
+    @property
+    def home_q_base(self) -> np.ndarray:
+        """(nq,) the base's home configuration (mid-range where limited)."""
+        return self.whole_body.base.home()
+
+    def with_model(self, model: str, plant: bool | None = None) -> "Robot":
+        """The same description on another model (or as the plant)."""
+        return Robot(self.description, model, plant=self.plant if plant is None else plant)
+
+    def __repr__(self) -> str:
+        return (f"Robot({self.name!r}, model={self.model!r}{', plant=True' if self.plant else ''}: "
+                f"{self.n_segments} segment{'s' if self.n_segments != 1 else ''}, base nq = {self.nq_base})")
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _b(self, bending_rad) -> np.ndarray:
+        return self.whole_body.checked_bending(bending_rad)
+
+    def _q_base(self, q_base) -> np.ndarray:
+        return self.home_q_base if q_base is None else self.whole_body.checked_q_base(q_base)
+
+    def q_m(self, bending_rad) -> np.ndarray:
+        """(K, 3) actuation of every segment's secondaries (m, ``q = L_i - L``) at ``bending_rad`` (K, 2)."""
+        return self.continuum.q_m(self._b(bending_rad))
+
+    def kinematics(self, bending_rad, q_base=None) -> WholeBodyKinematics:
+        """Every base frame, the BDS, each segment's base and the tip, in the world."""
+        return self.whole_body.forward_kinematics(self._q_base(q_base), self._b(bending_rad))
+
+    def tip_pose(self, bending_rad, q_base=None) -> np.ndarray:
+        """(4, 4) world <- tip (the last segment's gripper frame GCS), m."""
+        return self.whole_body.transform_world_from_tip(self._q_base(q_base), self._b(bending_rad))
+
+    def jacobian(self, bending_rad, q_base=None) -> np.ndarray:
+        """(6, nv) spatial Jacobian of the tip: rows ``(v, omega)`` in world axes; columns base, then segments."""
+        return self.whole_body.jacobian(self._q_base(q_base), self._b(bending_rad))
+
+    def backbone_curves(self, bending_rad, q_base=None, points_per_segment: int = 41) -> list[list[np.ndarray]]:
+        """Per segment, backbones 1, 2, 3, p as (n, 3) points in the world (m), base to tip."""
+        return self.whole_body.backbone_curves_world(self._q_base(q_base), self._b(bending_rad), points_per_segment)
+
+    def limit_violations(self, bending_rad) -> list[LimitViolation]:
+        """Every stroke and bending limit that ``bending_rad`` exceeds (empty when within)."""
+        return self.continuum.limit_violations(self._b(bending_rad))
+
+    # ------------------------------------------------------------------ the forward problem
+
+    def bending_from_actuation(self, q_m, start_bending_rad=None, max_iterations: int = 30) -> ActuationSolution:
+        """The bend for given actuation ``q_m`` (K, 3) m: Gauss-Newton on this model's ``q(b)``.
+
+        Linear in ``b`` for the circular model (one step); for the exact model a
+        few steps from the circular answer.  See :class:`ActuationSolution`.
         """
-        segs = []
-        for s in self.segments:
-            g = s.geometry
-            if plant:
-                g = SegmentGeometry(g.subsegment_lengths_m, s.plant_pitch_radius_m, g.tubes)
-            segs.append(make_segment(model, g, s.angular_positions_rad,
-                                     s.plant_calibration if plant else s.calibration, resolution))
-        return MultiSegmentRobot(segs, [s.limits for s in self.segments])
-
-    def summary(self) -> str:
-        """Human-readable summary (mm, deg)."""
-        lines = [f"{self.name}: {len(self.segments)} segment{'s' if len(self.segments) != 1 else ''}"
-                 + (f" - {self.description}" if self.description else "")]
-        for k, s in enumerate(self.segments):
-            g = s.geometry
-            lens = ", ".join(f"{v * 1e3:g}" for v in g.subsegment_lengths_m)
-            ang = ", ".join(f"{math.degrees(a):g}" for a in s.angular_positions_rad)
-            t = g.tubes[0]
-            lines.append(
-                f"  segments[{k}] {s.name}: L = {g.length_m * 1e3:g} mm ({g.n} subsegment{'s' if g.n != 1 else ''}: {lens} mm), "
-                f"r = {g.pitch_radius_m * 1e3:g} mm, sigma = ({ang}) deg, "
-                f"tubes {t.outer_diameter_m * 1e3:g}/{t.inner_diameter_m * 1e3:g} mm E = {t.youngs_modulus_pa * 1e-9:g} GPa"
-            )
-            lines.append(
-                f"      stroke -{s.limits.pull_stroke_m * 1e3:g}..+{s.limits.push_stroke_m * 1e3:g} mm, "
-                f"bending <= {math.degrees(s.limits.max_bending_rad):g} deg, "
-                f"calibration kappa = {s.calibration.kappa:g}, theta_Lc = {math.degrees(s.calibration.theta_lc_rad):g} deg"
-            )
-        if self.illustrative:
-            lines.append(f"  illustrative (not from the paper): {len(self.illustrative)} values")
-        return "\n".join(lines)
-
-
-# ---------------------------------------------------------------- validation
-
-class _Checker:
-    def __init__(self):
-        self.problems: list[Problem] = []
-
-    def add(self, path, value, allowed):
-        self.problems.append(Problem(path, value, allowed))
-
-    def table(self, path, d, required, optional):
-        """Check d is a table and has no unknown keys; report missing required keys."""
-        if not isinstance(d, dict):
-            self.add(path, d, "a table")
-            return False
-        allowed = list(required) + list(optional)
-        for key in d:
-            if key not in allowed:
-                self.add(_join(path, key), d[key], "no such key; allowed keys: " + ", ".join(allowed))
-        for key in required:
-            if key not in d:
-                self.add(_join(path, key), None, "a value (required key missing)")
-        return True
-
-    def number(self, path, v, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, unit=""):
-        rng = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}{' ' + unit if unit else ''}"
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.add(path, v, rng)
-            return None
-        x = float(v)
-        if not math.isfinite(x) or x < lo or x > hi or (lo_open and x == lo) or (hi_open and x == hi):
-            self.add(path, v, rng)
-            return None
-        return x
-
-    def numbers(self, path, v, n, **kw):
-        if not isinstance(v, list) or (n is not None and len(v) != n) or (n is None and len(v) < 1):
-            self.add(path, v, f"a list of {n if n is not None else 'one or more'} numbers")
-            return None
-        out = [self.number(f"{path}[{i}]", x, **kw) for i, x in enumerate(v)]
-        return None if any(x is None for x in out) else out
-
-    def string(self, path, v):
-        if not isinstance(v, str):
-            self.add(path, v, "a string")
-            return None
-        return v
-
-
-def _join(path, key):
-    return f"{path}.{key}" if path else key
-
-
-_TOP_REQUIRED = ("schema_version", "name", "segments")
-_TOP_OPTIONAL = ("description", "illustrative", "base")
-_SEG_REQUIRED = ("subsegment_lengths_mm", "pitch_radius_mm", "backbones", "limits", "calibration")
-_SEG_OPTIONAL = ("name", "angular_positions_deg", "plant")
-_TUBE_KEYS = ("youngs_modulus_gpa", "outer_diameter_mm", "inner_diameter_mm")
-_LIMIT_KEYS = ("pull_stroke_mm", "push_stroke_mm", "max_bending_deg")
-_CAL_KEYS = ("kappa", "theta_lc_deg")
-
-
-def _calibration(c: _Checker, path, d, required=True):
-    if not c.table(path, d, _CAL_KEYS if required else (), _CAL_KEYS if not required else ()):
-        return None
-    k = c.number(_join(path, "kappa"), d["kappa"], 0.0, 10.0, lo_open=True) if "kappa" in d else (None if required else 1.0)
-    if "theta_lc_deg" in d:
-        t = c.number(_join(path, "theta_lc_deg"), d["theta_lc_deg"], -90.0, 90.0, unit="deg")
-    else:  # an optional theta_Lc defaults to the value consistent with kappa
-        t = None if (required or k is None) else math.degrees((k - 1.0) * THETA_0)
-    if k is None or t is None:
-        return None
-    try:
-        return Calibration(k, math.radians(t))
-    except ParameterError:
-        want = math.degrees((k - 1.0) * THETA_0)
-        c.add(_join(path, "theta_lc_deg"), d.get("theta_lc_deg", 0.0),
-              f"(kappa - 1) * 90 deg = {want:.6g} deg within {math.degrees(CALIBRATION_OFFSET_TOL_RAD):g} deg "
-              "(Eq. 39 must give q = 0 at straight)")
-        return None
-
-
-def _segment(c: _Checker, path, d):
-    if not c.table(path, d, _SEG_REQUIRED, _SEG_OPTIONAL):
-        return None
-    name = c.string(_join(path, "name"), d["name"]) if "name" in d else path
-    lens = c.numbers(_join(path, "subsegment_lengths_mm"), d["subsegment_lengths_mm"], None, lo=0.0, hi=1000.0,
-                     lo_open=True, unit="mm") if "subsegment_lengths_mm" in d else None
-    r = c.number(_join(path, "pitch_radius_mm"), d["pitch_radius_mm"], 0.0, 100.0, lo_open=True, unit="mm") \
-        if "pitch_radius_mm" in d else None
-    ang = [0.0, 120.0, 240.0]
-    if "angular_positions_deg" in d:
-        ang = c.numbers(_join(path, "angular_positions_deg"), d["angular_positions_deg"], 3, lo=-360.0, hi=360.0, unit="deg")
-        if ang is not None:
-            for i in range(3):
-                for j in range(i):
-                    if abs(math.remainder(ang[i] - ang[j], 360.0)) < 1e-9:
-                        c.add(f"{path}.angular_positions_deg[{i}]", ang[i], "three distinct angles (mod 360 deg)")
-    tubes = None
-    bp = _join(path, "backbones")
-    if "backbones" in d and c.table(bp, d["backbones"], _TUBE_KEYS, ()):
-        b = d["backbones"]
-        E = c.numbers(_join(bp, "youngs_modulus_gpa"), b["youngs_modulus_gpa"], 4, lo=0.0, hi=1000.0, lo_open=True,
-                      unit="GPa") if "youngs_modulus_gpa" in b else None
-        do = c.numbers(_join(bp, "outer_diameter_mm"), b["outer_diameter_mm"], 4, lo=0.0, hi=20.0, lo_open=True,
-                       unit="mm") if "outer_diameter_mm" in b else None
-        di = c.numbers(_join(bp, "inner_diameter_mm"), b["inner_diameter_mm"], 4, lo=0.0, hi=20.0,
-                       unit="mm") if "inner_diameter_mm" in b else None
-        if do is not None and di is not None:
-            for j in range(4):
-                if di[j] >= do[j]:
-                    c.add(f"{bp}.inner_diameter_mm[{j}]", di[j], f"0 <= d_i < d_o = {do[j]:g} mm")
-                    di = None
-                    break
-        if E is not None and do is not None and di is not None:
-            tubes = tuple(Tube(do[j] * 1e-3, di[j] * 1e-3, E[j] * 1e9) for j in range(4))
-    limits = None
-    lp = _join(path, "limits")
-    if "limits" in d and c.table(lp, d["limits"], _LIMIT_KEYS, ()):
-        lim = d["limits"]
-        pull = c.number(_join(lp, "pull_stroke_mm"), lim["pull_stroke_mm"], 0.0, 1000.0, lo_open=True, unit="mm") \
-            if "pull_stroke_mm" in lim else None
-        push = c.number(_join(lp, "push_stroke_mm"), lim["push_stroke_mm"], 0.0, 1000.0, lo_open=True, unit="mm") \
-            if "push_stroke_mm" in lim else None
-        bend = c.number(_join(lp, "max_bending_deg"), lim["max_bending_deg"], 0.0, 180.0, lo_open=True, unit="deg") \
-            if "max_bending_deg" in lim else None
-        if None not in (pull, push, bend):
-            limits = SegmentLimits(pull * 1e-3, push * 1e-3, math.radians(bend))
-    cal = _calibration(c, _join(path, "calibration"), d["calibration"]) if "calibration" in d else None
-    plant_cal, plant_r = cal, r
-    if "plant" in d:
-        pp = _join(path, "plant")
-        p = d["plant"]
-        if c.table(pp, p, (), _CAL_KEYS + ("pitch_radius_mm",)):
-            if "kappa" in p or "theta_lc_deg" in p:
-                plant_cal = _calibration(c, pp, {k: p[k] for k in _CAL_KEYS if k in p}, required=False)
-            if "pitch_radius_mm" in p:
-                plant_r = c.number(_join(pp, "pitch_radius_mm"), p["pitch_radius_mm"], 0.0, 100.0, lo_open=True, unit="mm")
-    # holes of this segment's secondaries and the primary must not overlap
-    if r is not None and ang is not None and tubes is not None:
-        pts = [(r * math.cos(math.radians(a)), r * math.sin(math.radians(a)), tubes[i].outer_diameter_m * 1e3 / 2)
-               for i, a in enumerate(ang)] + [(0.0, 0.0, tubes[3].outer_diameter_m * 1e3 / 2)]
-        for i in range(4):
-            for j in range(i):
-                gap = math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]) - pts[i][2] - pts[j][2]
-                if gap <= MIN_HOLE_CLEARANCE_MM:
-                    c.add(_join(path, "pitch_radius_mm"), d["pitch_radius_mm"],
-                          f"a pitch circle on which backbones {j + 1 if j < 3 else 'p'} and {i + 1 if i < 3 else 'p'} "
-                          f"do not overlap (they overlap by {-gap:.3g} mm)")
-    if None in (lens, r, ang, tubes, limits, cal, plant_cal, plant_r):
-        return None
-    geom = SegmentGeometry(tuple(v * 1e-3 for v in lens), r * 1e-3, tubes)
-    return SegmentDescription(name, geom, tuple(math.radians(a) for a in ang), limits, cal, plant_cal, plant_r * 1e-3)
-
-
-def _check_shared_holes(c: _Checker, segs) -> None:
-    """In segment j's disks sit the primary and the secondaries of segments j, j+1, ...: no overlaps."""
-    for j in range(len(segs)):
-        holes = [(0.0, 0.0, segs[j].geometry.tubes[3].outer_diameter_m / 2, None)]
-        for k in range(j, len(segs)):
-            s = segs[k]
-            for i, ((x, y), t) in enumerate(zip(
-                    [(s.geometry.pitch_radius_m * math.cos(a), s.geometry.pitch_radius_m * math.sin(a))
-                     for a in s.angular_positions_rad], s.geometry.tubes[:3])):
-                holes.append((x, y, t.outer_diameter_m / 2, (k, i)))
-        for a in range(len(holes)):
-            for b in range(a):
-                ha, hb = holes[a], holes[b]
-                if ha[3] is None or hb[3] is None or ha[3][0] == hb[3][0]:
-                    continue  # within one segment: checked with the segment
-                gap = math.hypot(ha[0] - hb[0], ha[1] - hb[1]) - ha[2] - hb[2]
-                if gap <= MIN_HOLE_CLEARANCE_MM * 1e-3:
-                    k, i = ha[3]
-                    c.add(f"segments[{k}].angular_positions_deg[{i}]", math.degrees(segs[k].angular_positions_rad[i]),
-                          f"a hole clear of segments[{hb[3][0]}] backbone {hb[3][1] + 1} in segments[{j}]'s disks "
-                          f"(they overlap by {-gap * 1e3:.3g} mm)")
-
-
-def _path_exists(data, path: str) -> bool:
-    cur = data
-    for part in path.split("."):
-        key, _, rest = part.partition("[")
-        if not isinstance(cur, dict) or key not in cur:
-            return False
-        cur = cur[key]
-        for idx in rest.rstrip("]").split("][") if rest else ():
-            if not (idx.isdigit() and isinstance(cur, list) and int(idx) < len(cur)):
-                return False
-            cur = cur[int(idx)]
-    return True
-
-
-def parse_robot(data: dict, source: str = "<dict>") -> RobotDescription:
-    """Validate a parsed TOML document; raise :class:`RobotFileError` listing every problem."""
-    c = _Checker()
-    if not c.table("", data, _TOP_REQUIRED, _TOP_OPTIONAL):
-        raise RobotFileError(source, c.problems)
-    if "schema_version" in data and (isinstance(data["schema_version"], bool) or data["schema_version"] != SCHEMA_VERSION):
-        c.add("schema_version", data["schema_version"], f"{SCHEMA_VERSION}")
-    name = c.string("name", data["name"]) if "name" in data else None
-    if name is not None and not name.strip():
-        c.add("name", name, "a non-empty string")
-    desc = c.string("description", data["description"]) if "description" in data else ""
-    illus: list[str] = []
-    if "illustrative" in data:
-        v = data["illustrative"]
-        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-            c.add("illustrative", v, "a list of key paths (strings)")
+        K = self.n_segments
+        try:
+            q = np.asarray(q_m, dtype=float).reshape(K, 3)
+        except (TypeError, ValueError):
+            raise ParameterError("q_m", q_m, f"actuation of shape ({K}, 3) in m") from None
+        if not np.all(np.isfinite(q)):
+            raise ParameterError("q_m", q_m, "finite lengths in m")
+        if start_bending_rad is None:
+            start = self if self.model == "circular" else self.with_model("circular", plant=self.plant)
+            b = _least_squares_step(start.continuum, np.zeros((K, 2)), q)[0]
         else:
-            for i, p in enumerate(v):
-                if not _path_exists(data, p):
-                    c.add(f"illustrative[{i}]", p, "the path of a key present in this file")
-            illus = v
-    pos, rpy = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    urdf, frame = None, None
-    if "base" in data and c.table("base", data["base"], (), ("position_mm", "rpy_deg", "urdf", "attach_frame")):
-        b = data["base"]
-        if "position_mm" in b:
-            pos = c.numbers("base.position_mm", b["position_mm"], 3, unit="mm") or pos
-        if "rpy_deg" in b:
-            rpy = c.numbers("base.rpy_deg", b["rpy_deg"], 3, lo=-360.0, hi=360.0, unit="deg") or rpy
-        if "urdf" in b:
-            u = c.string("base.urdf", b["urdf"])
-            if u is not None:
-                here = Path(source).parent if source not in ("<dict>", "") else Path.cwd()
-                p = (here / u).resolve()
-                if not p.is_file():
-                    c.add("base.urdf", u, f"an existing URDF file (relative to {here})")
-                else:
-                    urdf = str(p)
-            if "attach_frame" not in b:
-                c.add("base.attach_frame", None, "the URDF frame carrying the BDS (required with base.urdf)")
-        if "attach_frame" in b:
-            frame = c.string("base.attach_frame", b["attach_frame"])
-            if "urdf" not in b:
-                c.add("base.attach_frame", b["attach_frame"], "no attach_frame without base.urdf")
-    segs = []
-    if "segments" in data:
-        s = data["segments"]
-        if not isinstance(s, list) or not s:
-            c.add("segments", s, "an array of one or more [[segments]] tables")
+            b = self._b(start_bending_rad).copy()
+        for it in range(1, max_iterations + 1):
+            b_new, q_model = _least_squares_step(self.continuum, b, q)
+            step = float(np.abs(b_new - b).max())
+            b = b_new
+            if step <= ACTUATION_STEP_TOL_RAD or self.model == "circular":
+                break
         else:
-            segs = [_segment(c, f"segments[{k}]", d) for k, d in enumerate(s)]
-    if not c.problems:
-        _check_shared_holes(c, segs)
-    if c.problems:
-        raise RobotFileError(source, c.problems)
-    return RobotDescription(name, desc, tuple(segs), tuple(v * 1e-3 for v in pos),
-                            tuple(math.radians(v) for v in rpy), tuple(illus), source, urdf, frame)
+            raise ConvergenceError("actuation -> bend did not converge", step, max_iterations, float(np.abs(b).max()))
+        q_model = self.continuum.q_m(b)
+        return ActuationSolution(b, q, q_model, float(np.abs(q_model - q).max()), it)
+
+    def tip_pose_from_actuation(self, q_m, q_base=None) -> np.ndarray:
+        """(4, 4) world <- tip for actuation ``q_m`` (K, 3) m (:meth:`bending_from_actuation`)."""
+        return self.tip_pose(self.bending_from_actuation(q_m).bending_rad, q_base)
+
+    # ------------------------------------------------------------------ exact solves and loads
+
+    def exact_solution(self, bending_rad, segment: int = 0) -> SegmentSolution | None:
+        """The exact elliptic solution of one segment at its bend (None when straight).
+
+        Shapes, backbone forces and moments, lengths: :class:`cbr.model.segment.SegmentSolution`.
+        """
+        seg = self._exact_segment(segment)
+        return seg.solution(self._b(bending_rad)[segment])
+
+    def deflect(self, bending_rad, force_bds_n, moment_bds_nm=(0.0, 0.0, 0.0)) -> LoadedSegment:
+        """The exact equilibrium under a tip wrench, the actuation held at the unloaded bend's.
+
+        One-segment robots; the wrench (N, N m) in the BDS, in the bending plane
+        (the paper's planar statics).  The loaded tip: ``tip_position_m`` (BDS).
+        """
+        sol, wrench = self._loaded_start(bending_rad, force_bds_n, moment_bds_nm)
+        return deflect_segment(sol.backbone_lengths_m[:3], wrench, sol.geometry, sol)
+
+    def restore(self, bending_rad, force_bds_n, moment_bds_nm=(0.0, 0.0, 0.0), target: str = "orientation") -> LoadedSegment:
+        """Shape restoration (paper Sec. 5): the actuation that keeps the unloaded tip's
+        ``"orientation"`` (or ``"position-exact"``) under the wrench; lengths in ``backbone_lengths_m``."""
+        sol, wrench = self._loaded_start(bending_rad, force_bds_n, moment_bds_nm)
+        return restore_segment(sol, wrench, target)
+
+    def _exact_segment(self, segment: int) -> ExactSegment:
+        if not (isinstance(segment, int) and 0 <= segment < self.n_segments):
+            raise ParameterError("segment", segment, f"an index in [0, {self.n_segments - 1}]")
+        seg = self.segments[segment]
+        if not isinstance(seg, ExactSegment):
+            seg = self.with_model("exact").segments[segment]
+        return seg
+
+    def _loaded_start(self, bending_rad, force_bds_n, moment_bds_nm):
+        if self.n_segments != 1:
+            raise ParameterError("robot", self.name, "a one-segment robot for the planar tip-load statics")
+        b = self._b(bending_rad)
+        sol = self.exact_solution(b)
+        if sol is None:
+            raise ParameterError("bending_rad", b.tolist(), "a bent configuration (the bending plane is undefined "
+                                 "at straight)")
+        wrench, out = wrench_from_bds(force_bds_n, sol.delta_rad, moment_bds_nm)
+        scale = max(1.0, float(np.abs(np.concatenate([np.ravel(force_bds_n), np.ravel(moment_bds_nm)])).max()))
+        if float(np.abs(out).max()) > OUT_OF_PLANE_TOL * scale:
+            raise ParameterError("force_bds_n / moment_bds_nm", (list(force_bds_n), list(moment_bds_nm)),
+                                 f"a wrench in the bending plane (delta = {math.degrees(sol.delta_rad):.4g} deg); "
+                                 f"out-of-plane part {out.tolist()}")
+        return sol, wrench
 
 
-def load_robot(path: str | Path) -> RobotDescription:
-    """Read and validate a TOML robot description (see the module docstring)."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise RobotFileError(str(p), [Problem("<file>", str(p), f"a readable file ({exc.strerror})")]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RobotFileError(str(p), [Problem("<file>", str(p), f"valid TOML ({exc})")]) from None
-    return parse_robot(data, str(p))
+def _least_squares_step(continuum: MultiSegmentRobot, b: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One Gauss-Newton step of ``q(b) = q`` from ``b``: (new b, q at the old b)."""
+    kin = continuum.kinematics(b, jacobian=True)
+    db = np.linalg.lstsq(kin.jacobian_q, (q - kin.q_m).reshape(-1), rcond=None)[0]
+    return b + db.reshape(b.shape), kin.q_m
+
+
+def load_robot(robot: str | Path = DEFAULT_ROBOT, model: str = "circular", *, plant: bool = False,
+               geometry: bool = False) -> Robot:
+    """A :class:`Robot` from a shipped robot's name (``cbr.robots.shipped_robots()``) or a description file."""
+    return Robot(load_description(robot), model, plant=plant, geometry=geometry)

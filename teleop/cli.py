@@ -16,16 +16,12 @@ import signal
 import sys
 import threading
 
-from . import DEFAULT_ROBOT_FILE
-
 __all__ = ["main"]
 
 
 def _result(d: dict) -> None:
-    from .session import RESULT_PREFIX
-    pub = d.get("published", {})
-    d["published_total"] = sum(pub.values()) if isinstance(pub, dict) else int(pub)
-    print(RESULT_PREFIX + json.dumps(d, default=str), flush=True)
+    from teleop.results import print_result
+    print_result(d)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,8 +32,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from . import master, plant, slave
-    from .transport import add_transport_args
+    from cbr.robots import DEFAULT_ROBOT
+    from teleop.nodes import master, plant, slave
+    from teleop.transport import add_transport_args
     p = _Parser(prog="teleop", description="master-slave telemanipulation over zenoh")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     pm = sub.add_parser("master", help="operator input device at 500 Hz")
@@ -50,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     plant.add_plant_args(pp)
     add_transport_args(pp)
     pr = sub.add_parser("record", help="write every topic of a robot to an MCAP file")
-    pr.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
+    pr.add_argument("--robot", default=DEFAULT_ROBOT, metavar="FILE")
     pr.add_argument("--out", metavar="PATH.mcap",
                     help="default recordings/<YYYYmmdd-HHMMSS>_<robot>.mcap")
     pr.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
@@ -84,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--json", action="store_true", help="print one JSON object")
     pe = sub.add_parser("session", help="master, slave and plant as processes; prints a summary")
     pe.add_argument("--seconds", type=float, default=10.0)
-    pe.add_argument("--robot", default=DEFAULT_ROBOT_FILE, metavar="FILE")
+    pe.add_argument("--robot", default=DEFAULT_ROBOT, metavar="FILE")
     pe.add_argument("--master", default="circle", metavar="circle|figure8|keyboard|FILE.csv|TRIAL.mcap")
     pe.add_argument("--uncalibrated", action="store_true")
     pe.add_argument("--record", metavar="PATH.mcap", nargs="?", const="",
@@ -96,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the slave estimates the tip load and restores the tip's orientation or position online")
     pe.add_argument("--viz", action="store_true",
                     help="also run `teleop viz` (meshcat on 127.0.0.1) as a process; control does not wait for it")
-    from .viz import add_viz_args
+    from teleop.viz import add_viz_args
     pv = sub.add_parser("viz", help="meshcat scene of the robot (127.0.0.1), drawn from the topics at >= 30 Hz")
     add_viz_args(pv)
     add_transport_args(pv)
@@ -114,9 +111,9 @@ def _emit(text: str) -> None:
 
 def _replay(a: argparse.Namespace, stop) -> None:
     """``teleop replay``: republish (``run_replay``) or ``--resimulate``; errors raise (``main`` prints one line)."""
-    from .errors import ConfigError
-    from .replay import ReplayOptions, format_resimulation, resimulate, run_replay
-    from .transport import config_from_args
+    from teleop.errors import ConfigError
+    from teleop.tools.replay import ReplayOptions, format_resimulation, resimulate, run_replay
+    from teleop.transport import config_from_args
     if a.resimulate:
         r = resimulate(a.file, stop, a.robot, a.uncalibrated, a.record)
         print(format_resimulation(r))
@@ -127,8 +124,8 @@ def _replay(a: argparse.Namespace, stop) -> None:
         viz = None
         if a.viz:  # meshcat in a process of its own, subscribed to this replay (it never takes our GIL)
             o.wait_subscriber_s = max(o.wait_subscriber_s, 30.0)  # its start-up (meshcat, Pinocchio) takes seconds
-            from .replay import viz_process
-            from .transport import free_port, loopback_endpoint
+            from teleop.tools.replay import viz_process
+            from teleop.transport import free_port, loopback_endpoint
             port = free_port()
             a.listen = (a.listen or []) + [loopback_endpoint(port)]
             viz = viz_process(a.robot, a.file, port)
@@ -156,16 +153,16 @@ def main(argv: list[str] | None = None) -> int:
     early = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: early.set())
-    from .clock import StopFlag, realtime_setup
+    from teleop.clock import StopFlag, realtime_setup
     stop = StopFlag()
     if early.is_set():
         stop.set()
     from cbr.errors import CbrError
     p = _parser()
     a = p.parse_args(argv)
-    from .transport import config_from_args
+    from teleop.transport import config_from_args
     if a.command == "inspect":
-        from .inspect import format_inspection, inspect_recording
+        from teleop.tools.inspect import format_inspection, inspect_recording
         try:
             info = inspect_recording(a.file)
         except CbrError as exc:
@@ -174,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         _emit(json.dumps(info) if a.json else format_inspection(info))
         return 0
     if a.command == "recover":
-        from .recover import format_recovery, recover_recording
+        from teleop.recording.reader import format_recovery, recover_recording
         try:
             r = recover_recording(a.file, a.out)
         except CbrError as exc:
@@ -187,32 +184,32 @@ def main(argv: list[str] | None = None) -> int:
         if a.command == "replay":
             _replay(a, stop)
         elif a.command == "master":
-            from .master import options_from_args, run_master
+            from teleop.nodes.master import options_from_args, run_master
             o = options_from_args(a)
             _result(run_master(config_from_args(a, "master"), None, o, stop))
         elif a.command == "slave":
-            from .slave import options_from_args, run_slave
+            from teleop.nodes.slave import options_from_args, run_slave
             o = options_from_args(a)
             _result(run_slave(config_from_args(a, "slave"), None, o, stop))
         elif a.command == "plant":
-            from .plant import options_from_args, run_plant
+            from teleop.nodes.plant import options_from_args, run_plant
             o = options_from_args(a)
             _result(run_plant(config_from_args(a, "plant"), None, o, stop))
         elif a.command == "record":
-            from .recorder import run_recorder
+            from teleop.nodes.recorder import run_recorder
             session_params = dict(m.split("=", 1) if "=" in m else (m, "") for m in a.meta)
             if a.out is not None and not a.out.strip():
                 print("teleop record: error: --out '': expected a file path", file=sys.stderr)
                 return 2
-            from .recorder import READY_LINE
+            from teleop.nodes.recorder import READY_LINE
             _result(run_recorder(config_from_args(a, "logger"), None, a.robot, a.out, stop, session_params,
                                  on_ready=lambda: print(READY_LINE, flush=True)))
         elif a.command == "viz":
-            from .viz import options_from_args, run_viz
+            from teleop.viz import options_from_args, run_viz
             o = options_from_args(a)
             _result(run_viz(config_from_args(a, "viz"), None, o, stop))
         elif a.command == "session":
-            from .session import SessionOptions, format_summary, run_session
+            from teleop.session import SessionOptions, format_summary, run_session
             if not (0 < a.seconds <= 86400):
                 print(f"teleop session: error: --seconds {a.seconds}: expected 0 < seconds <= 86400", file=sys.stderr)
                 return 2
@@ -222,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             if a.record == "":
                 import cbr
-                from .recorder import default_recording_path
-                a.record = str(default_recording_path(cbr.load_robot(a.robot).name))
+                from teleop.nodes.recorder import default_recording_path
+                a.record = str(default_recording_path(cbr.load_description(a.robot).name))
             o = SessionOptions(seconds=a.seconds, robot_file=a.robot, master=a.master, uncalibrated=a.uncalibrated,
                                record=a.record, summary_json=a.summary_json, viz=a.viz, tip_force_n=a.tip_force_n,
                                compensate=a.compensate)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Sequence
 
-from .errors import DecodeError
+from teleop.errors import DecodeError
 
 __all__ = [
     "SCHEMA_VERSION",

@@ -29,7 +29,7 @@ from typing import Callable, Iterable
 
 import zenoh
 
-from .errors import ConfigError, TransportError
+from teleop.errors import ConfigError, TransportError
 
 __all__ = [
     "DEFAULT_PORTS",

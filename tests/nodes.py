@@ -9,10 +9,19 @@ import time
 
 import pytest
 
-from teleop import messages as msg
-from teleop.transport import TOPIC_BASE_CMD, TOPIC_MASTER, TOPIC_Q_CMD, TOPIC_STATE, TOPIC_STATUS, free_port, key_prefix, loopback_endpoint
+import teleop.messages as msg
+from teleop.transport import (
+    TOPIC_BASE_CMD,
+    TOPIC_MASTER,
+    TOPIC_Q_CMD,
+    TOPIC_STATE,
+    TOPIC_STATUS,
+    free_port,
+    key_prefix,
+    loopback_endpoint,
+)
 
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 PREFIX = key_prefix("xu-simaan-7.5mm")
 WATCHDOG_MS = 50.0
 PERIOD_MS = 1.0

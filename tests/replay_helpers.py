@@ -10,11 +10,11 @@ import time
 import numpy as np
 from mcap.reader import make_reader
 
-from teleop import messages as msg
-from teleop.recorder import RecordingWriter, is_derived_topic
+import teleop.messages as msg
+from teleop.nodes.recorder import RecordingWriter, is_derived_topic
 from teleop.transport import Node, free_port, key_prefix, loopback_endpoint, make_config, open_session
 
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 PREFIX = key_prefix("xu-simaan-7.5mm")
 
 

@@ -1,4 +1,4 @@
-"""Rigid base (cbr.base) and whole-robot model (cbr.wholebody): loading, errors, FK, Jacobian."""
+"""Rigid base (cbr.kinematics.base) and whole-robot model (cbr.kinematics.wholebody): loading, errors, FK, Jacobian."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pinocchio as pin
 import pytest
 
 import cbr
-from cbr.base import (
+from cbr.errors import CbrError
+from cbr.kinematics.base import (
     AttachFrameError,
     BaseModelError,
     RigidBase,
@@ -21,8 +22,7 @@ from cbr.base import (
     shipped_base_urdf,
     transform_from_position_rpy,
 )
-from cbr.errors import CbrError
-from cbr.wholebody import WholeBodyRobot
+from cbr.kinematics.wholebody import WholeBodyRobot
 
 ROOT = Path(__file__).resolve().parent.parent
 UR5_RELATIVE = "example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
@@ -45,11 +45,11 @@ def ur5_urdf() -> Path:
 
 def stage_robot(toml: str = "two_segment_4p2mm.toml", geometry: bool = False) -> WholeBodyRobot:
     urdf, frame = shipped_base_urdf("stage4")
-    return WholeBodyRobot.from_description(cbr.load_robot(ROOT / "robots" / toml), urdf, frame, geometry=geometry)
+    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), urdf, frame, geometry=geometry)
 
 
 def ur5_robot(toml: str = "two_segment_4p2mm.toml") -> WholeBodyRobot:
-    return WholeBodyRobot.from_description(cbr.load_robot(ROOT / "robots" / toml), ur5_urdf(), "tool0", geometry=False)
+    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), ur5_urdf(), "tool0", geometry=False)
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -63,7 +63,7 @@ def rot_z(a: float) -> np.ndarray:
 
 
 def stage_mount_by_hand(q: np.ndarray) -> np.ndarray:
-    """world <- cbr_mount of robots/base/stage4.urdf, from its joint origins (see the URDF's comment)."""
+    """world <- cbr_mount of cbr/robots/base/stage4.urdf, from its joint origins (see the URDF's comment)."""
     x, y, s, phi = q
     T = np.eye(4)
     T[:3, :3] = rot_x(math.pi) @ rot_z(phi)
@@ -182,7 +182,7 @@ def test_bent_tip_is_the_continuum_pose_carried_by_the_mount():
 
 def test_description_base_pose_is_the_mount():
     urdf, frame = shipped_base_urdf("stage4")
-    desc = cbr.load_robot(ROOT / "robots" / "xu_simaan_7p5mm.toml")
+    desc = cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml")
     mount = transform_from_position_rpy((0.001, 0.002, 0.003), (0.1, -0.2, 0.3))
     base = load_base(urdf, frame, transform_attach_from_bds=mount, geometry=False)
     robot = WholeBodyRobot(base, desc.build())
@@ -233,7 +233,7 @@ def test_one_straight_segment_among_bent_ones():
 
 def test_exact_model_continuum_composes_too():
     urdf, frame = shipped_base_urdf("stage4")
-    robot = WholeBodyRobot.from_description(cbr.load_robot(ROOT / "robots" / "xu_simaan_7p5mm.toml"), urdf, frame,
+    robot = WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"), urdf, frame,
                                             model="exact", geometry=False)
     q, b = np.array([0.01, 0.0, 0.02, 0.4]), np.array([[0.3, -0.1]])
     circ = stage_robot("xu_simaan_7p5mm.toml")
@@ -265,10 +265,10 @@ def test_robot_description_names_its_base():
     import glob
 
     import cbr
-    from cbr.wholebody import WholeBodyRobot
+    from cbr.kinematics.wholebody import WholeBodyRobot
 
-    for path in sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "robots", "*.toml"))):
-        desc = cbr.load_robot(path)
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "cbr", "robots", "*.toml"))):
+        desc = cbr.load_description(path)
         assert desc.base_urdf is not None and desc.base_attach_frame == "cbr_mount", path
         robot = WholeBodyRobot.from_description(desc, geometry=False)
         T, J = robot.tip_pose_and_jacobian(np.zeros(robot.nq_base), np.zeros((robot.n_segments, 2)))
@@ -277,17 +277,17 @@ def test_robot_description_names_its_base():
 
 def test_robot_description_base_errors_name_the_field(tmp_path):
     import cbr
-    from cbr.robot import RobotFileError
+    from cbr.description import RobotFileError
 
-    src = open(os.path.join(os.path.dirname(__file__), "..", "robots", "xu_simaan_7p5mm.toml")).read()
+    src = open(os.path.join(os.path.dirname(__file__), "..", "cbr", "robots", "xu_simaan_7p5mm.toml")).read()
     bad = tmp_path / "bad.toml"
     bad.write_text(src.replace('urdf = "base/stage4.urdf"', 'urdf = "nope.urdf"'))
     with pytest.raises(RobotFileError) as info:
-        cbr.load_robot(bad)
+        cbr.load_description(bad)
     assert any(p.path == "base.urdf" for p in info.value.problems)
     bad.write_text(src.replace('attach_frame = "cbr_mount"\n', ""))
     with pytest.raises(RobotFileError) as info:
-        cbr.load_robot(bad)
+        cbr.load_description(bad)
     assert any(p.path == "base.attach_frame" for p in info.value.problems)
 
 
@@ -317,7 +317,7 @@ def test_locked_base_keeps_the_attach_frame_where_the_joints_put_it():
 
 def test_description_without_a_base_gets_the_fixed_base():
     from dataclasses import replace
-    desc = replace(cbr.load_robot(ROOT / "robots" / "xu_simaan_7p5mm.toml"), base_urdf=None, base_attach_frame=None)
+    desc = replace(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"), base_urdf=None, base_attach_frame=None)
     robot = WholeBodyRobot.from_description(desc, geometry=False)
     assert robot.nq_base == 0
     b = np.array([[0.2, -0.1]])

@@ -1,4 +1,4 @@
-"""Calibration fitting (cbr.calibration), reading recordings (teleop.calibration_log) and `cbr calibrate`.
+"""Calibration fitting (cbr.model.calibration), reading recordings (teleop.recording.samples) and `cbr calibrate`.
 
 Recordings here are real MCAP files written with the mcap library and the teleop message encoders
 (what the logger writes: one channel per key, payloads as published), from a seeded synthetic plant
@@ -20,17 +20,17 @@ import pytest
 from mcap.writer import CompressionType, Writer
 
 import cbr
-from cbr.calibrate_cli import rewrite_calibration
-from cbr.calibration import CalibrationDataError, fit_calibration
-from cbr.circular import THETA_0, circular_tip_pose
-from teleop import messages as msg
-from teleop.calibration_log import read_calibration_samples
+import teleop.messages as msg
+from cbr.cli.calibrate import rewrite_calibration
+from cbr.model.calibration import CalibrationDataError, fit_calibration
+from cbr.model.circular import THETA_0, circular_tip_pose
 from teleop.errors import ConfigError
 from teleop.geometry import matmul3, matrix_from_rotvec, quat_from_matrix
+from teleop.recording.samples import read_calibration_samples
 
 ROOT = Path(__file__).resolve().parents[1]
-ROBOT = ROOT / "robots" / "xu_simaan_7p5mm.toml"
-TWO = ROOT / "robots" / "two_segment_4p2mm.toml"
+ROBOT = ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"
+TWO = ROOT / "cbr" / "robots" / "two_segment_4p2mm.toml"
 CBR = shutil.which("cbr") or os.path.join(os.path.dirname(sys.executable), "cbr")
 KAPPA, TLC_DEG = 1.169, 15.21
 
@@ -173,7 +173,7 @@ def _write_recording(path, duration_s=10.0, kappa=KAPPA, seed=0, robot=ROBOT, tr
                      bend_amp_deg=30.0):
     """A recording of a synthetic session: q_cmd (1 kHz), plant/state (1 kHz, the plant obeys Eq. 38 with
     ``kappa`` and o = 0), plant/tracker (60 Hz, seeded noise), the logger's metadata."""
-    desc = cbr.load_robot(robot)
+    desc = cbr.load_description(robot)
     K = len(desc.segments)
     from dataclasses import replace
     # the commands of an uncalibrated controller (Eq. 36, kappa = 1, pass-through included)
@@ -289,7 +289,7 @@ def test_cli_json_write_and_plot(recording, tmp_path):
     assert rep["kappa_ci"][0] < rep["kappa"] < rep["kappa_ci"][1]
     assert rep["skipped"] == {"invalid_tracker_non_finite": 7}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    d = cbr.load_robot(out)
+    d = cbr.load_description(out)
     s = d.segments[0]
     assert s.calibration.kappa == pytest.approx(rep["kappa"], abs=1e-6)
     assert math.degrees(s.calibration.theta_lc_rad) == pytest.approx(rep["theta_lc_deg"], abs=1e-4)
@@ -350,8 +350,8 @@ def test_cli_bad_input_one_line_exit_2(case, tmp_path, recording):
 def test_rewrite_keeps_layout_and_adds_the_plant_table():
     text = TWO.read_text()
     new = rewrite_calibration(text, {1: (1.2, 18.0)}, {0: (1.0, 0.0), 1: (1.0, 0.0)}, "note")
-    d = cbr.robot.parse_robot(tomllib.loads(new), str(TWO))
-    old = cbr.load_robot(TWO)
+    d = cbr.description.parse_robot(tomllib.loads(new), str(TWO))
+    old = cbr.load_description(TWO)
     assert d.segments[1].calibration.kappa == 1.2
     assert d.segments[0].calibration == old.segments[0].calibration
     assert d.segments[1].plant_calibration == cbr.Calibration(1.0, 0.0)
@@ -360,9 +360,9 @@ def test_rewrite_keeps_layout_and_adds_the_plant_table():
 
 def test_sweep_preset_spans_the_bend_range_in_every_direction():
     """teleop master --master sweep: the circle's directions with the bend swept 0 .. amplitude."""
-    from teleop.master import CIRCLE_AMPLITUDE_RAD, ScriptedDevice
+    from teleop.nodes.master import CIRCLE_AMPLITUDE_RAD, ScriptedDevice
 
-    dev = ScriptedDevice(cbr.load_robot(ROBOT).build("circular"), "sweep")
+    dev = ScriptedDevice(cbr.load_description(ROBOT).build("circular"), "sweep")
     b = np.array([dev.bending(t) for t in np.linspace(1.0, 13.0, 2400)])
     th, de = np.hypot(b[:, 0], b[:, 1]), np.arctan2(b[:, 1], b[:, 0])
     assert th.min() < math.radians(0.5) and th.max() > 0.99 * CIRCLE_AMPLITUDE_RAD
@@ -375,11 +375,11 @@ def test_sweep_preset_spans_the_bend_range_in_every_direction():
 
 
 def test_plant_truth_is_the_description_calibration_relative_to_the_circular_model():
-    """teleop.plant: under Eq. (36) actuation the plant's bend, averaged over delta, is theta / kappa at
+    """teleop.nodes.plant: under Eq. (36) actuation the plant's bend, averaged over delta, is theta / kappa at
     every bend (the exact model contributes only its anisotropy, zero-mean over delta)."""
-    from teleop.plant import PlantOptions, TruePlant
+    from teleop.nodes.plant import PlantOptions, TruePlant
 
-    desc = cbr.load_robot(ROBOT)
+    desc = cbr.load_description(ROBOT)
     plant = TruePlant(desc, PlantOptions(), log=open(os.devnull, "w"))
     assert plant.inverses[0] is not None  # the exact model is in use
     xy = np.asarray(desc.build("circular").segments[0].secondary_xy_m)

@@ -28,10 +28,10 @@ import pytest
 from mcap.reader import make_reader
 
 import cbr
-from teleop import messages as msg
+import teleop.messages as msg
 
 ROOT = Path(__file__).resolve().parents[1]
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 SECONDS = "10"
 
 
@@ -47,7 +47,7 @@ def _session(tmp_path, name, *extra):
 def _bend_error_vs_model(path: Path, kappa_controller: float) -> tuple[float, int]:
     """RMS (rad) of |b_true| - |b_model| over the plant states of a recording while following;
     |b_model| = |pinv(J_q36) q_applied| / kappa_controller (one segment, o = 0)."""
-    desc = cbr.load_robot(ROOT / ROBOT)
+    desc = cbr.load_description(ROBOT)
     xy = np.asarray(desc.build("circular").segments[0].secondary_xy_m)
     P = np.linalg.pinv(np.stack([-xy[:, 0], xy[:, 1]], axis=1))
     following, states = set(), []
@@ -82,9 +82,9 @@ def test_uncalibrated_session_calibrate_and_calibrated_session(tmp_path):
     assert rep["kappa_ci"][0] < rep["kappa"] < rep["kappa_ci"][1]
     assert rep["residual_rms_deg"] < 0.5  # the tracker's 0.2 deg and the exact model's anisotropy
     assert png.is_file()
-    d = cbr.load_robot(fitted)
+    d = cbr.load_description(fitted)
     assert d.segments[0].calibration.kappa == pytest.approx(rep["kappa"], abs=1e-6)
-    assert d.segments[0].plant_calibration == cbr.load_robot(ROOT / ROBOT).segments[0].plant_calibration
+    assert d.segments[0].plant_calibration == cbr.load_description(ROBOT).segments[0].plant_calibration
 
     b, rec_b = _session(tmp_path, "B", "--robot", str(fitted))
     assert b["calibrated"] is True and "following" in b["slave"]["states"]

@@ -1,4 +1,4 @@
-"""Circular model (cbr.circular): closed forms, series through straight, Eqs. 35-39."""
+"""Circular model (cbr.model.circular): closed forms, series through straight, Eqs. 35-39."""
 
 import math
 from decimal import Decimal, localcontext
@@ -6,7 +6,8 @@ from decimal import Decimal, localcontext
 import numpy as np
 import pytest
 
-from cbr.circular import (
+from cbr.errors import ParameterError
+from cbr.model.circular import (
     CALIBRATION_OFFSET_TOL_RAD,
     PAPER_CALIBRATION,
     STANDARD_ANGULAR_POSITIONS_RAD,
@@ -21,8 +22,7 @@ from cbr.circular import (
     circular_q,
     psi_from_bending_vector,
 )
-from cbr.errors import ParameterError
-from cbr.segment import rotation_bds_from_sps
+from cbr.model.segment import rotation_bds_from_sps
 
 L = 30e-3
 R_PITCH = 3e-3

@@ -8,7 +8,6 @@ import subprocess
 import sys
 
 import pytest
-
 from test_subsegment import TABLE3, TABLE4
 
 CBR = shutil.which("cbr") or os.path.join(os.path.dirname(sys.executable), "cbr")

@@ -1,7 +1,7 @@
-"""Online compensation of a tip load (cbr.compensation, teleop.tip_load, teleop.compensator; issue 10).
+"""Online compensation of a tip load (cbr.statics.compensation, teleop.nodes.tip_load, teleop.nodes.compensator; issue 10).
 
 Checked against the truth independently: a compensated command is fed back through the loaded
-deflection (cbr.loads.deflect) and must give the unloaded orientation / position; the offline
+deflection (cbr.statics.loads.deflect) and must give the unloaded orientation / position; the offline
 acceptance loop (estimate -> restore -> truth) must cut the RMS error >= 5x under 0.5 N and
 change nothing measurable without load.
 """
@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 import cbr
-from cbr import compensation as C
-from cbr import loads
-from cbr.loads import PlanarWrench
-from teleop import compensator as TC
-from teleop import tip_load as TL
+from cbr.model.params import SubsegmentGeometry
+from cbr.statics import compensation as C
+from cbr.statics import loads
+from cbr.statics.loads import PlanarWrench
+from teleop.nodes import compensator as TC
+from teleop.nodes import tip_load as TL
 
-GEOM = cbr.SubsegmentGeometry()
+GEOM = SubsegmentGeometry()
 KAPPA = 1.169
 LOAD = PlanarWrench((0.1, -0.5))
 
@@ -146,7 +147,7 @@ def test_truth_under_contact_is_a_fixed_point_and_seeded():
     b = TL.LoadedTruth(GEOM, KAPPA, contact, 0.01, seed=5).solve(q)
     f_at_pose, _ = contact.wrench_bds(a.position_m, a.rotation)
     assert np.abs(f_at_pose - a.force_bds_n).max() < 1e-6
-    w, oop = cbr.estimation.wrench_from_bds(f_at_pose, a.state.delta_rad)
+    w, oop = cbr.statics.estimation.wrench_from_bds(f_at_pose, a.state.delta_rad)
     assert np.abs(np.array(w.force_n) - a.wrench.force_n).max() < 1e-6
     assert 0.2 < float(np.linalg.norm(a.force_bds_n)) < 0.4  # 400 N/m x (1 mm less the deflection)
     assert np.array_equal(a.tau_measured_n, b.tau_measured_n) and not np.array_equal(a.tau_measured_n, a.tau_n)
@@ -159,9 +160,9 @@ def test_truth_follows_turns_of_the_plane_without_homotopies(monkeypatch, theta_
     +-30 %): backbones' turning points pass their bases, end-disk moments pass zero, the plane wraps
     through 2 pi.  Every solve stays one Newton solve per pose-load iteration (no load homotopy: those
     took 0.1-1.5 s in a session and stalled the truth), and each state is a full equilibrium."""
-    from teleop.tip_load import one_subsegment_geometry
+    from teleop.nodes.tip_load import one_subsegment_geometry
 
-    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    desc = cbr.load_description("xu-simaan-7.5mm")
     geom = one_subsegment_geometry(desc, "the test", plant=True)
     kappa = desc.segments[0].plant_calibration.kappa
     calls = []
@@ -191,9 +192,9 @@ def test_compensation_follows_turns_of_the_plane_warm(target):
     """The compensator on the same turns (noisy forces from the truth): every step succeeds from the
     previous one's solution (no cold restart), through the folds and the plane's wrap through pi, and
     its estimates stay within the noise of the true in-plane force."""
-    from teleop.tip_load import one_subsegment_geometry
+    from teleop.nodes.tip_load import one_subsegment_geometry
 
-    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    desc = cbr.load_description("xu-simaan-7.5mm")
     geom = one_subsegment_geometry(desc, "the test", plant=True)
     kappa = desc.segments[0].plant_calibration.kappa
     truth = TL.LoadedTruth(geom, kappa, TL.ConstantForce((0.5, 0.0, 0.0)), 0.01, seed=1)
@@ -213,10 +214,10 @@ def test_compensation_follows_turns_of_the_plane_warm(target):
 
 def test_radial_gain_table_matches_the_plants():
     """cbr's mean radial gain of the exact robot (exact inverses) against the simulated plant's (its table)."""
-    from teleop.plant import PlantOptions, TruePlant
-    from teleop.tip_load import one_subsegment_geometry
+    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.tip_load import one_subsegment_geometry
 
-    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    desc = cbr.load_description("xu-simaan-7.5mm")
     plant = TruePlant(desc, PlantOptions(tip_force_n=(0.5, 0.0, 0.0)))
     th, g = C.radial_gain_table(one_subsegment_geometry(desc, "the test", plant=True), math.radians(60.0))
     assert g[0] == 1.0 and np.all(np.diff(g) < 0)  # the exact robot bends less than the circular model says
@@ -229,10 +230,10 @@ def test_truth_with_the_plants_gain_follows_the_plants_kinematics():
     """The loaded truth's actuation (lengths from q) with the plant's radial gain: at zero load its tip
     turns with q as the plant's unloaded kinematics does (within 2 % at 15-20 deg, where without the
     gain it is 3-25 % off): the compensation's target and the plant's then agree."""
-    from teleop.plant import PlantOptions, TruePlant
-    from teleop.tip_load import one_subsegment_geometry, pose_sps, rotvec_of
+    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.tip_load import one_subsegment_geometry, pose_sps, rotvec_of
 
-    desc = cbr.load_robot("robots/xu_simaan_7p5mm.toml")
+    desc = cbr.load_description("xu-simaan-7.5mm")
     plant = TruePlant(desc, PlantOptions(tip_force_n=(0.5, 0.0, 0.0)))
     geom = one_subsegment_geometry(desc, "the test", plant=True)
     kappa = plant.kappas[0]
@@ -453,7 +454,7 @@ def _stalled_trial(fuse_s, n=90, hold=(30, 20)):
 
 
 def test_fused_force_keeps_compensating_while_the_forces_are_stale():
-    """The force fused over the turning planes (cbr.estimation.PlaneForceFusion) carries the part the stale
+    """The force fused over the turning planes (cbr.statics.estimation.PlaneForceFusion) carries the part the stale
     estimate cannot see into the commanded plane: under 200 ms stalls it compensates >= 2x better than the
     stale in-plane estimate alone (measured here: 45x against 19x; over 150 steps on a circle, 58x against
     11x)."""

@@ -1,5 +1,5 @@
-"""Tests of the elliptic-integral primitives (cbr.elliptic) and of the symmetric
-half-backbone integrals (cbr.elastica.half_backbone).
+"""Tests of the elliptic-integral primitives (cbr.model.elliptic) and of the symmetric
+half-backbone integrals (cbr.model.elastica.half_backbone).
 
 Every reference value is computed independently of the library, from the
 integral definitions (paper Eqs. 19-20, 25-28, B4, B9-B11, 13-15) by
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from scipy.integrate import IntegrationWarning, quad
 
-from cbr.elastica import AMPLITUDE_FORM_MIN_PARAMETER, half_backbone
-from cbr.elliptic import (
+from cbr.model.elastica import AMPLITUDE_FORM_MIN_PARAMETER, half_backbone
+from cbr.model.elliptic import (
     SERIES_PARAMETER,
     backbone_integrals,
     i1_minus,
@@ -744,7 +744,7 @@ def test_backbone_small_force_is_continuous_with_pure_moment():
 
 
 # ---------------------------------------------------------------------------
-# 7. cbr.elastica.half_backbone
+# 7. cbr.model.elastica.half_backbone
 # ---------------------------------------------------------------------------
 
 def hb_D(F, m, alpha, EI, t):
@@ -771,7 +771,9 @@ def ref_half_backbone(F, m, alpha, EI):
     cuts.append(S)
 
     def mono(w):
-        g = lambda s: w(A - s * s) * 2.0 * s / math.sqrt(hb_D(F, m, alpha, EI, A - s * s))
+        def g(s):
+            return w(A - s * s) * 2.0 * s / math.sqrt(hb_D(F, m, alpha, EI, A - s * s))
+
         return sum(qint(g, lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]))
 
     h1, hc = mono(lambda t: 1.0), mono(math.cos)

@@ -4,8 +4,10 @@ import math
 
 import numpy as np
 
-from cbr import CbrError, SubsegmentGeometry, Tube, mode1, mode2, solve_subsegment
-from cbr.elliptic import backbone_integrals, backbone_integrals_fast
+from cbr import CbrError, mode1, mode2
+from cbr.model.elliptic import backbone_integrals, backbone_integrals_fast
+from cbr.model.params import SubsegmentGeometry, Tube
+from cbr.model.subsegment import solve_subsegment
 
 DEG = math.pi / 180.0
 

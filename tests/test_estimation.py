@@ -1,6 +1,6 @@
-"""Tip-wrench estimation from the actuation forces (cbr.estimation, issue 10).
+"""Tip-wrench estimation from the actuation forces (cbr.statics.estimation, issue 10).
 
-Independent checks: the sensitivity against central differences of cbr.loads.deflect, round
+Independent checks: the sensitivity against central differences of cbr.statics.loads.deflect, round
 trips deflect -> estimate, the length sensitivity against a re-estimate, the force balance of the
 primary, the linearised covariance against a seeded Monte Carlo.
 """
@@ -13,16 +13,18 @@ import numpy as np
 import pytest
 
 import cbr
-from cbr import estimation as E
-from cbr import loads
-from cbr.loads import PlanarWrench
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.subsegment import solve_subsegment
+from cbr.statics import estimation as E
+from cbr.statics import loads
+from cbr.statics.loads import PlanarWrench
 
-GEOM = cbr.SubsegmentGeometry()
+GEOM = SubsegmentGeometry()
 LOAD = PlanarWrench((0.2, -0.5), 0.0)
 
 
 def _state(alpha_deg: float, delta_deg: float, wrench: PlanarWrench = LOAD):
-    s0 = cbr.solve_subsegment(math.radians(alpha_deg), math.radians(delta_deg), GEOM, cbr.mode1())
+    s0 = solve_subsegment(math.radians(alpha_deg), math.radians(delta_deg), GEOM, cbr.mode1())
     return loads.deflect(s0.length_m[:3], wrench, GEOM, start=s0)
 
 
@@ -69,7 +71,7 @@ def test_force_round_trip(alpha_deg, delta_deg):
 
 def test_warm_start_follows_a_changing_load():
     est = E.WrenchEstimator(GEOM)
-    s0 = cbr.solve_subsegment(math.radians(25), math.radians(70), GEOM, cbr.mode1())
+    s0 = solve_subsegment(math.radians(25), math.radians(70), GEOM, cbr.mode1())
     L = s0.length_m[:3]
     prev = s0
     for k in range(5):

@@ -10,11 +10,11 @@ import time
 
 import numpy as np
 import pytest
+from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collector, Mesh, stop_node
 
 import cbr
-from cbr.wholebody import WholeBodyRobot
-from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collector, Mesh, stop_node
-from teleop.slave import Flags, State, PLANT_WATCHDOG_S
+from cbr.kinematics.wholebody import WholeBodyRobot
+from teleop.nodes.slave import PLANT_WATCHDOG_S, Flags, State
 from teleop.transport import Node, loopback_endpoint, make_config, open_session
 
 
@@ -150,7 +150,7 @@ def test_limits_hold_on_every_published_sample_and_sockets_bind_loopback(mesh):
         assert all(s.startswith("127.0.0.1:") or s.startswith("::1:") for s in socks), (name, socks)
     for name in ("master", "slave", "plant"):
         stop_node(procs[name])
-    desc = cbr.load_robot(ROBOT)
+    desc = cbr.load_description(ROBOT)
     whole = WholeBodyRobot.from_description(desc, geometry=False)
     lim = desc.segments[0].limits
     C = whole.continuum.coupling_matrix()
@@ -215,7 +215,7 @@ def test_an_in_process_replay_leaves_the_caller_unscheduled():
     """run_replay makes its thread real-time on the loop CPU; afterwards the caller is as before (else every
     process it starts later inherits SCHED_FIFO: a headless Chromium spinning there starved the machine)."""
     from teleop.clock import StopFlag
-    from teleop.replay import ReplayOptions, run_replay
+    from teleop.tools.replay import ReplayOptions, run_replay
     before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
     r = run_replay(make_config([], []), "recordings/sample_circle_xu_simaan.mcap",
                    ReplayOptions(rate=50.0, wait_subscriber_s=0, progress=False, keyboard=False), StopFlag(install=False))

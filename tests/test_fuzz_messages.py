@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from teleop import messages as m
 from teleop.errors import DecodeError
-from teleop.slave import SlaveController, SlaveOptions, build_controller_robot
+from teleop.nodes.slave import SlaveController, SlaveOptions, build_controller_robot
 
 #: Malformed payloads required per message type; payloads generated per type (some damage leaves a valid
 #: message: a flipped bit in a sequence number, a float overwritten with 0.0; those must decode correctly).
@@ -139,7 +139,7 @@ def _assert_counted(t: _Tally) -> None:
 
 
 def test_fuzz_master_never_reaches_a_command():
-    _, robot = build_controller_robot("robots/xu_simaan_7p5mm.toml", False)
+    _, robot = build_controller_robot("xu-simaan-7.5mm", False)
     ctl = SlaveController(robot, SlaveOptions())
     lim = robot.continuum.limits[0]
     lo, hi = robot.base.lower_position_limit_v, robot.base.upper_position_limit_v

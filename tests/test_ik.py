@@ -1,4 +1,4 @@
-"""Differential IK (cbr.ik): convergence, limits on every step, closest feasible configuration, singularities."""
+"""Differential IK (cbr.kinematics.ik): convergence, limits on every step, closest feasible configuration, singularities."""
 
 from __future__ import annotations
 
@@ -8,15 +8,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from scipy.optimize import minimize
-
-from cbr.base import load_base
-from cbr.ik import DifferentialIK, IKStep, InfeasibleConfigurationError
-from cbr.errors import ParameterError
-from cbr.wholebody import WholeBodyRobot
-
 from test_base import ROOT, SEED, stage_robot, ur5_robot
 
 import cbr
+from cbr.errors import ParameterError
+from cbr.kinematics.base import load_base
+from cbr.kinematics.ik import DifferentialIK, IKStep, InfeasibleConfigurationError
+from cbr.kinematics.wholebody import WholeBodyRobot
 
 #: Acceptance of issue 5: final errors of reachable targets.
 CONVERGED_POSITION_M = 1e-9
@@ -24,7 +22,7 @@ CONVERGED_ORIENTATION_RAD = 1e-9
 #: The IK's stationary point of an unreachable target may be worse than an independent optimiser's by this much (m^2).
 CLOSEST_COST_TOL = 1e-10
 #: The UR5's unreachable target ends sliding along the bending disk (linear convergence): the stall criterion
-#: (cbr.ik.STALL_DECREASE_M) stops it this close to the optimum (m^2 of weighted squared error; measured 7e-9,
+#: (cbr.kinematics.ik.STALL_DECREASE_M) stops it this close to the optimum (m^2 of weighted squared error; measured 7e-9,
 #: i.e. 5 nm of weighted error at 0.67 m).
 UR5_CLOSEST_COST_TOL = 2e-8
 #: Step of the tests' IK (s): larger than the 1 kHz default so that targets are reached in a few hundred steps.
@@ -186,7 +184,7 @@ def test_unreachable_stroke_and_bending_limits_hold(tmp_path):
     u = tmp_path / "fixed.urdf"
     u.write_text(FIXED_MOUNT)
     robot = WholeBodyRobot(load_base(u, "mount", geometry=False),
-                           cbr.load_robot(ROOT / "robots" / "two_segment_4p2mm.toml").build())
+                           cbr.load_description(ROOT / "cbr" / "robots" / "two_segment_4p2mm.toml").build())
     assert robot.nv == 4
     ik = DifferentialIK(robot, dt=TEST_DT)
     q0, b0 = np.zeros(0), np.zeros((2, 2))
@@ -284,7 +282,7 @@ def test_near_singular_damping_grows_and_the_motion_never_jumps(tmp_path):
     """x-y-z stage (no roll) + two segments: straight, the tip cannot rotate about z (rank 5)."""
     u = tmp_path / "xyz.urdf"
     u.write_text(XYZ_STAGE)
-    desc = cbr.load_robot(ROOT / "robots" / "two_segment_4p2mm.toml")
+    desc = cbr.load_description(ROOT / "cbr" / "robots" / "two_segment_4p2mm.toml")
     robot = WholeBodyRobot(load_base(u, "tool", geometry=False), desc.build())
     ik = DifferentialIK(robot, dt=TEST_DT, singular_value_threshold=1e-2)
     q, b = np.zeros(3), np.array([[1e-3, 0.0], [0.0, 0.0]])  # almost straight
@@ -330,7 +328,7 @@ def test_manipulability_is_the_weighted_jacobians_smallest_singular_value():
 
 # ------------------------------------------------------------------ the fast path
 
-#: The fast path (cbr.ik.DifferentialIK._step_fast) and the general one compute the same step in a different
+#: The fast path (cbr.kinematics.ik.DifferentialIK._step_fast) and the general one compute the same step in a different
 #: order of floating-point operations: they agree to rounding (configurations m or rad; the velocities are
 #: the displacement over dt, so 1/dt times that; the manipulability m).
 FAST_PATH_TOL = 1e-13

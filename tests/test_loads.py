@@ -1,4 +1,4 @@
-"""External tip wrench on one subsegment (paper Sec. 5, Table 5): cbr.loads.
+"""External tip wrench on one subsegment (paper Sec. 5, Table 5): cbr.statics.loads.
 
 Table 5: alpha = 30 deg, delta = 15 deg (Table 1), mode 2, f_e = (0, -0.5) N in
 SPS, m_e = 0.  Printed values are in mm and deg.
@@ -13,10 +13,14 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import cbr
-from cbr import loads
-from cbr.loads import PlanarWrench
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.segment import SegmentGeometry, solve_segment
+from cbr.model.subsegment import full_constraints, solve_subsegment
+from cbr.statics import loads
+from cbr.statics import segment_loads as LS
+from cbr.statics.loads import PlanarWrench
 
-GEOM = cbr.SubsegmentGeometry()
+GEOM = SubsegmentGeometry()
 RES2 = cbr.mode2(GEOM)
 LOAD = PlanarWrench((0.0, -0.5), 0.0)
 
@@ -31,7 +35,7 @@ TABLE5 = {
 
 @pytest.fixture(scope="module")
 def unloaded():
-    return cbr.solve_subsegment(math.radians(30.0), math.radians(15.0), GEOM, RES2)
+    return solve_subsegment(math.radians(30.0), math.radians(15.0), GEOM, RES2)
 
 
 @pytest.fixture(scope="module")
@@ -68,16 +72,16 @@ def test_jacobian_matches_central_differences(deflected):
 
 
 def test_rows_agree_with_the_papers_full_constraints():
-    """Our loaded rows vs cbr.full_constraints (an independent assembly) at random states."""
+    """Our loaded rows vs full_constraints (an independent assembly) at random states."""
     rng = np.random.default_rng(7)
     for _ in range(10):
-        s = cbr.solve_subsegment(math.radians(rng.uniform(10, 50)), rng.uniform(0, 2 * math.pi), GEOM, RES2)
+        s = solve_subsegment(math.radians(rng.uniform(10, 50)), rng.uniform(0, 2 * math.pi), GEOM, RES2)
         u = loads._u_from_unloaded(s)
         u[:8] += rng.normal(0, 0.3, 8)
         u[8:12] *= 1 + rng.normal(0, 0.05, 4)
         w = PlanarWrench(tuple(rng.normal(0, 1, 2)), rng.normal(0, 0.01))
         f, phi = np.hypot(u[:4], u[4:8]), np.arctan2(u[4:8], u[:4])
-        ref = cbr.full_constraints(f, phi, u[8:12], u[12], u[13], GEOM, f_ext=w.force_n, m_ext=w.moment_nm,
+        ref = full_constraints(f, phi, u[8:12], u[12], u[13], GEOM, f_ext=w.force_n, m_ext=w.moment_nm,
                                    turn_base=np.array(s.turning))
         rows, _ = loads._evaluate(u, GEOM, tuple(s.turning), w, False)
         if not np.all(np.isfinite(ref)):
@@ -89,7 +93,7 @@ def test_rows_agree_with_the_papers_full_constraints():
 def test_q_delta_reduces_to_the_unloaded_row(unloaded):
     """Unloaded, Q_delta = 2 r sin(alpha/2) sum_i sin(delta_i) F_i = 0 and both out-of-plane rows vanish."""
     rows, _ = loads._evaluate(loads._u_from_unloaded(unloaded), GEOM, tuple(unloaded.turning), PlanarWrench(), False)
-    di = unloaded.delta_rad + cbr.params.BETA * np.arange(3)
+    di = unloaded.delta_rad + cbr.model.params.BETA * np.arange(3)
     expect = 2 * GEOM.pitch_radius_m * math.sin(unloaded.alpha_rad / 2) * np.sum(np.sin(di) * unloaded.force_signed_n[:3])
     assert abs(rows[3] - expect) < 1e-15
     assert abs(rows[3]) < 1e-14
@@ -150,7 +154,7 @@ def test_position_paper_variant_is_the_nested_shooting(alpha_deg, force_n):
     a root finder on T_py(alpha) - T_py0, the loads at every trial alpha from the fixed-alpha Eq. (23)."""
     from scipy.optimize import brentq
 
-    s0 = cbr.solve_subsegment(math.radians(alpha_deg), math.radians(15.0), GEOM, RES2)
+    s0 = solve_subsegment(math.radians(alpha_deg), math.radians(15.0), GEOM, RES2)
     w = PlanarWrench(force_n, 0.0)
     sol = loads.restore(s0.alpha_rad, s0.delta_rad, w, GEOM, RES2, "position", unloaded=s0)
     turn = tuple(bool(v) for v in s0.turning)
@@ -203,7 +207,7 @@ def test_unloaded_forward_kinematics(mode):
     for _ in range(4):
         a, d = math.radians(rng.uniform(8, 50)), rng.uniform(-math.pi, math.pi)
         res = cbr.mode1() if mode == 1 else RES2
-        s = cbr.solve_subsegment(a, d, GEOM, res)
+        s = solve_subsegment(a, d, GEOM, res)
         fwd = loads.deflect(s.length_m[:3], None, GEOM)
         assert abs(fwd.alpha_rad - a) < 1e-10
         assert abs(math.remainder(fwd.delta_rad - d, 2 * math.pi)) < 1e-10
@@ -321,7 +325,7 @@ def test_loaded_shape_against_ode(unloaded, deflected, case):
     g = sol.force_sps_n
     assert np.abs(np.array(fe) - g.sum(0)).max() < 1e-10
     r, a = GEOM.pitch_radius_m, sol.alpha_rad
-    di = sol.delta_rad + cbr.params.BETA * np.arange(3)
+    di = sol.delta_rad + cbr.model.params.BETA * np.arange(3)
     for i in range(3):
         gpgi = -r * np.cos(di[i]) * np.array([math.sin(a), math.cos(a)])
         bpbi = -r * np.cos(di[i]) * np.array([0.0, 1.0])
@@ -372,11 +376,9 @@ def test_cli_bad_input_one_line_exit_2(capsys, argv):
 
 
 # ---------------------------------------------------------------------------
-# Segments of n subsegments (cbr.loads_segment)
+# Segments of n subsegments (cbr.statics.segment_loads)
 # ---------------------------------------------------------------------------
 
-from cbr import loads_segment as LS  # noqa: E402
-from cbr.segment import SegmentGeometry, solve_segment  # noqa: E402
 
 
 def test_segment_of_one_equals_the_subsegment_solve(unloaded, deflected):
@@ -482,8 +484,9 @@ def test_segment_load_moves_the_subsegments_unequally():
 
 
 def test_cli_segment_restore_json(capsys):
-    from cbr.cli import main
     import json
+
+    from cbr.cli import main
 
     argv = ["restore", "--subsegments", "2", "--subsegment-length-mm", "15", "--alpha-deg", "15", "--mode", "2",
             "--force-n=0,-0.3", "--wrench-frame", "subsegment", "--json"]
@@ -527,7 +530,7 @@ def test_end_disk_moment_through_zero_against_ode():
     (loads.KINK_TOL), the solve still converges, and the shape agrees with the ODE integration."""
     from scipy.optimize import brentq
 
-    s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(-35.0), GEOM)
+    s0 = solve_subsegment(math.radians(23.0), math.radians(-35.0), GEOM)
     L = s0.length_m[:3]
     near = loads.deflect(L, PlanarWrench((0.0, 0.1)), GEOM, start=s0)
     sols = {}
@@ -550,7 +553,7 @@ def _near_a_base_fold(g):
     """(unloaded state, its unknowns, flags, backbone) at 23 deg in the first plane (5 deg steps) where a
     secondary's base curvature is below 5 % of the largest: a load then takes it through its fold."""
     for delta_deg in np.arange(0.0, 360.0, 5.0):
-        s0 = cbr.solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
+        s0 = solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
         u0 = loads._u_from_unloaded(s0)
         turn = tuple(bool(v) for v in s0.turning)
         rows, J = loads._evaluate(u0, g, turn, PlanarWrench())
@@ -565,7 +568,7 @@ def test_turning_point_through_the_base_in_one_newton_solve():
     """Under the load a backbone's turning point passes its base (its base curvature changes sign):
     the step that leaves the domain is bent back onto it (loads._onto_folds), so the full load is
     reached in one Newton solve from the unloaded state; the result is checked against the ODE."""
-    g = cbr.SubsegmentGeometry()
+    g = SubsegmentGeometry()
     s0, u0, turn, j = _near_a_base_fold(g)
     rows_i = loads._R_EQ + (loads._R_QD,) + loads._R_COMP + (loads._R_LP,) + loads._R_LS
     targets = np.zeros(14)
@@ -589,7 +592,7 @@ def test_solution_on_a_base_fold_against_ode():
     is still converged, and the shape agrees with the ODE integration."""
     from scipy.optimize import brentq
 
-    g = cbr.SubsegmentGeometry()
+    g = SubsegmentGeometry()
     s0, _, _, j = _near_a_base_fold(g)
     L = s0.length_m[:3]
 

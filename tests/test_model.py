@@ -1,15 +1,15 @@
-"""The segment object (cbr.model): one interface, circular and exact models."""
+"""The segment object (cbr.model.segment_models): one interface, circular and exact models."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cbr.circular import PAPER_CALIBRATION, bending_vector_from_psi
 from cbr.errors import ParameterError
-from cbr.model import CircularSegment, ExactSegment, make_segment
-from cbr.params import mode2
-from cbr.segment import SegmentGeometry
+from cbr.model.circular import PAPER_CALIBRATION, bending_vector_from_psi
+from cbr.model.params import mode2
+from cbr.model.segment import SegmentGeometry
+from cbr.model.segment_models import CircularSegment, ExactSegment, make_segment
 
 POSE_AGREEMENT_M = 1e-9  # issue 4: mode 1 primary is an exact arc
 ROT_AGREEMENT = 1e-9

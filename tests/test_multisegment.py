@@ -1,15 +1,15 @@
-"""Multi-segment robots (cbr.multisegment): coupling, chained pose, spatial Jacobian, limits."""
+"""Multi-segment robots (cbr.model.multisegment): coupling, chained pose, spatial Jacobian, limits."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cbr.circular import PAPER_CALIBRATION
 from cbr.errors import ParameterError
-from cbr.model import CircularSegment, ExactSegment
-from cbr.multisegment import LimitError, MultiSegmentRobot, SegmentLimits
-from cbr.segment import SegmentGeometry
+from cbr.model.circular import PAPER_CALIBRATION
+from cbr.model.multisegment import LimitError, MultiSegmentRobot, SegmentLimits
+from cbr.model.segment import SegmentGeometry
+from cbr.model.segment_models import CircularSegment, ExactSegment
 
 LENGTH_TOL_M = 1e-12  # issue 4
 FD_STEP = 1e-6

@@ -42,16 +42,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize
 
-from cbr import (
-    CbrError,
-    FoldError,
-    Resolution,
-    SubsegmentGeometry,
-    Tube,
-    mode1,
-    mode2,
-    solve_subsegment,
-)
+from cbr import CbrError, FoldError, mode1, mode2
+from cbr.model.params import Resolution, SubsegmentGeometry, Tube
+from cbr.model.subsegment import solve_subsegment
 
 RTOL = 1e-12
 ATOL = 1e-14

@@ -1,15 +1,15 @@
-"""Robot descriptions (cbr.robot): shipped files load, bad files are rejected with the field path."""
+"""Robot descriptions (cbr.description): shipped files load, bad files are rejected with the field path."""
 
 import copy
 import math
 import tomllib
-from pathlib import Path
 
 import pytest
 
-from cbr.robot import RobotFileError, load_robot, parse_robot
+import cbr.robots
+from cbr.description import RobotFileError, load_description, parse_robot
 
-ROBOTS = Path(__file__).resolve().parent.parent / "robots"
+ROBOTS = cbr.robots.data_dir()
 FILES = sorted(ROBOTS.glob("*.toml"))
 
 
@@ -19,7 +19,7 @@ def test_three_robots_are_shipped():
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
 def test_every_shipped_robot_loads_and_builds(path):
-    d = load_robot(path)
+    d = load_description(path)
     rob = d.build()
     assert rob.n_segments == len(d.segments) >= 1
     assert d.illustrative  # every shipped file marks its chosen values
@@ -27,7 +27,7 @@ def test_every_shipped_robot_loads_and_builds(path):
 
 
 def test_paper_robot_has_table1_values():
-    d = load_robot(ROBOTS / "xu_simaan_7p5mm.toml")
+    d = load_description(ROBOTS / "xu_simaan_7p5mm.toml")
     s = d.segments[0]
     assert s.geometry.subsegment_lengths_m == pytest.approx((30e-3,))
     assert s.geometry.pitch_radius_m == pytest.approx(3e-3)
@@ -104,16 +104,16 @@ def test_all_problems_are_reported_at_once():
 
 def test_unreadable_and_malformed_files(tmp_path):
     with pytest.raises(RobotFileError) as e:
-        load_robot(tmp_path / "missing.toml")
+        load_description(tmp_path / "missing.toml")
     assert e.value.problems[0].path == "<file>"
     bad = tmp_path / "bad.toml"
     bad.write_text("name = [\n")
     with pytest.raises(RobotFileError):
-        load_robot(bad)
+        load_description(bad)
 
 
 def test_plant_differs_from_controller():
-    d = load_robot(ROBOTS / "two_segment_4p2mm.toml")
+    d = load_description(ROBOTS / "two_segment_4p2mm.toml")
     ctrl, plant = d.build(), d.build(plant=True)
     b = [[0.5, 0.0], [0.2, 0.3]]
     assert plant.q_m(b)[0, 0] == pytest.approx(1.1 * ctrl.q_m(b)[0, 0])
@@ -139,14 +139,14 @@ def test_cli_kinematics_json_matches_the_library(capsys):
 
     import numpy as np
 
-    from cbr.circular import bending_vector_from_psi
+    from cbr.model.circular import bending_vector_from_psi
 
     f = str(ROBOTS / "two_segment_4p2mm.toml")
     rc, out, err = _run(capsys, ["kinematics", "--robot", f, "--config", "60,15", "--config", "80,-30", "--json"])
     assert rc == 0 and err == ""
     rep = json.loads(out)
     b = [bending_vector_from_psi(math.radians(60), math.radians(15)), bending_vector_from_psi(math.radians(80), math.radians(-30))]
-    rob = load_robot(f).build()
+    rob = load_description(f).build()
     np.testing.assert_allclose(rep["q_m"], rob.q_m(b), atol=1e-15)
     np.testing.assert_allclose(rep["tip_position_m"], rob.tip_pose(b)[:3, 3], atol=1e-15)
     assert np.array(rep["tip_rotation"]).shape == (3, 3)

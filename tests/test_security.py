@@ -53,6 +53,7 @@ def test_default_configs_listen_on_loopback_only():
     import time
 
     from test_faults import _listening_sockets
+
     from teleop.transport import DEFAULT_PORTS, add_transport_args, config_from_args, open_session
 
     p = argparse.ArgumentParser()

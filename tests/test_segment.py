@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from cbr import ParameterError, SubsegmentGeometry, mode1, mode2, solve_subsegment
-from cbr.segment import (
+from cbr import ParameterError, mode1, mode2
+from cbr.model.params import SubsegmentGeometry
+from cbr.model.segment import (
     THETA_0,
     SegmentGeometry,
     _solve_next,
@@ -14,7 +15,7 @@ from cbr.segment import (
     solve_segment,
     solve_segment_theta,
 )
-from cbr.subsegment import full_constraints
+from cbr.model.subsegment import full_constraints, solve_subsegment
 
 DEG = math.pi / 180.0
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-import cbr
-from cbr import FoldError, ParameterError, SubsegmentGeometry, mode1, mode2, solve_subsegment
-from cbr.subsegment import full_constraints, reduced_constraints
+from cbr import FoldError, ParameterError, mode1, mode2
+from cbr.model.params import Resolution, SubsegmentGeometry, Tube
+from cbr.model.subsegment import full_constraints, reduced_constraints, solve_subsegment
 
 DEG = math.pi / 180.0
 
@@ -158,7 +158,7 @@ def test_optimality_along_the_redundancy():
     best = obj(sol)
     for df in (-0.05, -0.01, 0.01, 0.05):
         target = sol.f_n[3] + df
-        pinned = cbr.Resolution.diagonal((0, 0, 0, target), (0, 0, 0, 1))
+        pinned = Resolution.diagonal((0, 0, 0, target), (0, 0, 0, 1))
         other = solve_subsegment(30 * DEG, 15 * DEG, g, pinned, warm_start=sol)
         assert abs(other.f_n[3] - target) < 1e-9
         assert np.abs(other.full_residual).max() < 1e-10
@@ -252,15 +252,15 @@ def test_bad_angles_are_named(kwargs, name):
 @pytest.mark.parametrize(
     "make, name",
     [
-        (lambda: cbr.Tube(outer_diameter_m=-1e-3), "outer_diameter_m"),
-        (lambda: cbr.Tube(inner_diameter_m=1e-3), "inner_diameter_m"),
-        (lambda: cbr.Tube(youngs_modulus_pa=0.0), "youngs_modulus_pa"),
-        (lambda: cbr.Tube(youngs_modulus_pa=float("nan")), "youngs_modulus_pa"),
+        (lambda: Tube(outer_diameter_m=-1e-3), "outer_diameter_m"),
+        (lambda: Tube(inner_diameter_m=1e-3), "inner_diameter_m"),
+        (lambda: Tube(youngs_modulus_pa=0.0), "youngs_modulus_pa"),
+        (lambda: Tube(youngs_modulus_pa=float("nan")), "youngs_modulus_pa"),
         (lambda: SubsegmentGeometry(pitch_radius_m=0.0), "pitch_radius_m"),
         (lambda: SubsegmentGeometry(length_m=-0.03), "length_m"),
-        (lambda: cbr.Resolution.diagonal((5, 5, 5, 5), (1, 1, -1, 1)), "weights"),
-        (lambda: cbr.Resolution.diagonal((5, 5, float("nan"), 5), (1, 1, 1, 1)), "f_user_n"),
-        (lambda: cbr.Resolution((0, 0, 0, 0), ((1, 2, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))), "weights"),
+        (lambda: Resolution.diagonal((5, 5, 5, 5), (1, 1, -1, 1)), "weights"),
+        (lambda: Resolution.diagonal((5, 5, float("nan"), 5), (1, 1, 1, 1)), "f_user_n"),
+        (lambda: Resolution((0, 0, 0, 0), ((1, 2, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))), "weights"),
     ],
 )
 def test_bad_parameters_are_named(make, name):
@@ -275,7 +275,7 @@ def test_custom_resolution_is_optimal_among_the_modes():
     g = SubsegmentGeometry()
     s1 = solve_subsegment(30 * DEG, 15 * DEG, g, mode1())
     s2 = solve_subsegment(30 * DEG, 15 * DEG, g, mode2(g))
-    mix = cbr.Resolution.diagonal((5, 5, 5, 5), (0.2, 0.2, 0.2, 1.0))
+    mix = Resolution.diagonal((5, 5, 5, 5), (0.2, 0.2, 0.2, 1.0))
     sm = solve_subsegment(30 * DEG, 15 * DEG, g, mix)
     assert np.abs(sm.full_residual).max() < 1e-10
 

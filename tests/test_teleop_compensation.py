@@ -13,9 +13,7 @@ import math
 import subprocess
 import sys
 
-import pytest
-
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 #: Live, the compensated load error must be below this fraction of the plain one: at least 2x better, where
 #: 15-17x was measured (README, bench/bench_compensation_live.py), with margin for a busy CI machine.
 SESSION_RATIO = 0.5

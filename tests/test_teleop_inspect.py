@@ -7,8 +7,9 @@ import sys
 import pytest
 from mcap.reader import make_reader
 
+import cbr.robots
 from teleop.errors import ConfigError
-from teleop.inspect import inspect_recording
+from teleop.tools.inspect import inspect_recording
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "recordings", "sample_circle_xu_simaan.mcap")
 TOPICS = ("master/pose", "slave/q_cmd", "slave/base_cmd", "slave/status", "plant/state", "plant/tracker")
@@ -39,7 +40,7 @@ def test_sample_trial_is_small_and_complete():
     assert rates["plant/tracker"] == pytest.approx(60, rel=0.05)
     # the metadata records: robot description, calibration, software, session parameters
     md = info["metadata"]
-    assert md["robot"]["description_toml"] == open(os.path.join(os.path.dirname(SAMPLE), "..", md["robot"]["file"])).read()
+    assert md["robot"]["description_toml"] == cbr.robots.shipped_robots()[md["robot"]["name"]].read_text()
     assert float(md["calibration"]["segments[0].plant_kappa"]) == pytest.approx(1.169)
     assert md["software"]["message_schema_version"] == "1" and md["session"]["master"] == "circle"
 
@@ -80,7 +81,7 @@ def test_bad_command_line_is_one_line_and_exit_2(args):
 def test_summary_and_scan_agree(tmp_path):
     """A complete file is described from its summary and message indexes; the same file without its
     summary section is scanned record by record: the same topics, counts, rates, times and metadata."""
-    from teleop.recover import open_scanner
+    from teleop.recording.reader import open_scanner
 
     fh, sc = open_scanner(SAMPLE)
     try:
@@ -99,9 +100,9 @@ def test_summary_and_scan_agree(tmp_path):
 
 def test_metadata_records_the_calibration_the_controller_used():
     import cbr
-    from teleop.recorder import recording_metadata
-    robot = "robots/xu_simaan_7p5mm.toml"
-    desc = cbr.load_robot(robot)
+    from teleop.nodes.recorder import recording_metadata
+    robot = "xu-simaan-7.5mm"
+    desc = cbr.load_description(robot)
     cal = recording_metadata(desc, robot, {"uncalibrated": "True"})["calibration"]
     assert float(cal["segments[0].kappa"]) == 1.0 and float(cal["segments[0].theta_lc_deg"]) == 0.0
     assert "uncalibrated" in cal["controller"] and float(cal["segments[0].plant_kappa"]) == pytest.approx(1.169)

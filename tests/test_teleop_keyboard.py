@@ -9,11 +9,11 @@ import subprocess
 import sys
 import time
 
-from teleop.master import KEY_STEP_M, KEY_STEP_RAD
+from teleop.nodes.master import KEY_STEP_M, KEY_STEP_RAD
 
 CHILD = r"""
 import json, sys, time, termios
-from teleop.master import KeyboardDevice
+from teleop.nodes.master import KeyboardDevice
 before = termios.tcgetattr(0)
 dev = KeyboardDevice()
 print("READY", flush=True)

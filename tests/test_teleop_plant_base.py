@@ -6,15 +6,15 @@ import os
 import numpy as np
 
 import cbr
-from cbr.wholebody import WholeBodyRobot
-from teleop.plant import PlantOptions, TruePlant
+from cbr.kinematics.wholebody import WholeBodyRobot
+from teleop.nodes.plant import PlantOptions, TruePlant
 
-ROBOT = "robots/xu_simaan_7p5mm.toml"
+ROBOT = "xu-simaan-7.5mm"
 DT = 1e-3
 
 
 def test_base_command_follows_at_the_velocity_limit_and_pose_is_world():
-    desc = cbr.load_robot(ROBOT)
+    desc = cbr.load_description(ROBOT)
     plant = TruePlant(desc, PlantOptions(model="circular"), log=open(os.devnull, "w"))
     whole = WholeBodyRobot.from_description(desc, model="circular", plant=True, geometry=False)
     home = whole.base.home()

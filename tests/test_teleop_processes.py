@@ -4,19 +4,18 @@ explicit tcp/127.0.0.1:<free port> endpoints): faults, malformed payloads, SIGIN
 import json
 import math
 import os
-import signal
 import struct
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collector, Mesh
+from nodes import stop_node as _stop
 
-from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collector, Mesh, stop_node as _stop
-from teleop import messages as msg
-from teleop.slave import State
+import teleop.messages as msg
+from teleop.nodes.slave import State
 from teleop.transport import TOPIC_MASTER, Node, loopback_endpoint, make_config, open_session
 
 
@@ -75,7 +74,6 @@ def test_faults_malformed_payloads_and_sigint(mesh_nodes):
     # --- master killed: hold within 50 ms + one period of its last sample
     procs["master"].kill()
     procs["master"].communicate()
-    t_kill = time.monotonic_ns()
     assert col.wait_state(State.HOLD, 2.0)
     with col.lock:
         cmds = list(col.cmds)
@@ -122,12 +120,12 @@ def _session(tmp_path, *extra):
 def _predicted_static_error_m(uncalibrated: bool) -> float:
     """RMS tip error of the circle when the controller's q is applied statically to the true (exact) plant."""
     import cbr
-    from teleop.master import ScriptedDevice
-    from teleop.plant import PlantOptions, TruePlant
-    from teleop.slave import build_controller_robot
+    from teleop.nodes.master import ScriptedDevice
+    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.slave import build_controller_robot
     desc, whole = build_controller_robot(ROBOT, uncalibrated)
     ctl_robot = whole.continuum
-    plant = TruePlant(cbr.load_robot(ROBOT), PlantOptions(), log=open(os.devnull, "w"))
+    plant = TruePlant(cbr.load_description(ROBOT), PlantOptions(), log=open(os.devnull, "w"))
     dev = ScriptedDevice(ctl_robot, "circle")
     errs = []
     for t in np.linspace(1.0, 5.0, 200):

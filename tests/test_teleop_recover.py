@@ -10,15 +10,15 @@ import time
 
 import numpy as np
 import pytest
-
 from replay_helpers import PREFIX, ROBOT, cli, one_line_error, raw_messages, write_synthetic
-from teleop import messages as msg
+
+import teleop.messages as msg
 from teleop.clock import StopFlag
 from teleop.errors import ConfigError
-from teleop.inspect import inspect_recording
-from teleop.recorder import FLUSH_INTERVAL_S, wait_ready
-from teleop.recover import open_scanner, recover_recording
-from teleop.replay import ReplayOptions, run_replay
+from teleop.nodes.recorder import FLUSH_INTERVAL_S, wait_ready
+from teleop.recording.reader import open_scanner, recover_recording
+from teleop.tools.inspect import inspect_recording
+from teleop.tools.replay import ReplayOptions, run_replay
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
 
 #: What a killed logger may lose: the messages of its last 0.2 s (the issue's bound).

@@ -13,11 +13,11 @@ import time
 
 import pytest
 from mcap.reader import make_reader
-
 from replay_helpers import PREFIX, ROBOT, Subscriber, cli, one_line_error, raw_messages, replay_args, write_synthetic
-from teleop import messages as msg
-from teleop.inspect import inspect_recording
-from teleop.recorder import BINARY_ENCODING, LAYOUT_SCHEMA_ENCODING, is_derived_topic
+
+import teleop.messages as msg
+from teleop.nodes.recorder import BINARY_ENCODING, LAYOUT_SCHEMA_ENCODING, is_derived_topic
+from teleop.tools.inspect import inspect_recording
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "recordings", "sample_circle_xu_simaan.mcap")
 TOPICS = ("master/pose", "slave/q_cmd", "slave/base_cmd", "slave/status", "plant/state", "plant/tracker")
@@ -296,7 +296,7 @@ def test_default_recording_path_has_date_and_robot():
     from datetime import datetime
     from pathlib import Path
 
-    from teleop.recorder import default_recording_path
+    from teleop.nodes.recorder import default_recording_path
 
     now = datetime(2026, 1, 2, 3, 4, 5)
     assert default_recording_path("xu-simaan-7.5mm", now=now) == Path("recordings/20260102-030405_xu-simaan-7.5mm.mcap")

@@ -1,13 +1,13 @@
-"""The master stream of a recorded MCAP trial as an operator device (teleop.master.RecordingDevice)."""
+"""The master stream of a recorded MCAP trial as an operator device (teleop.nodes.master.RecordingDevice)."""
 
 import math
 
 import pytest
 from mcap.writer import Writer
 
-from teleop import messages as msg
+import teleop.messages as msg
 from teleop.errors import ConfigError
-from teleop.master import MasterOptions, RecordingDevice, make_device
+from teleop.nodes.master import MasterOptions, RecordingDevice, make_device
 
 
 def _write(path, samples, extra=()):

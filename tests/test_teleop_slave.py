@@ -6,17 +6,17 @@ import math
 import numpy as np
 import pytest
 
-from cbr.ik import InfeasibleConfigurationError
-from teleop import messages as msg
-from teleop.master import ScriptedDevice
-from teleop.slave import Flags, SlaveController, SlaveOptions, State, build_controller_robot
+import teleop.messages as msg
+from cbr.kinematics.ik import InfeasibleConfigurationError
+from teleop.nodes.master import ScriptedDevice
+from teleop.nodes.slave import Flags, SlaveController, SlaveOptions, State, build_controller_robot
 
 MS = 1_000_000
 
 
 @pytest.fixture(scope="module")
 def robot():
-    return build_controller_robot("robots/xu_simaan_7p5mm.toml", False)[1]
+    return build_controller_robot("xu-simaan-7.5mm", False)[1]
 
 
 def _sample(dev, i, t_s=None, present=True, clutch=False):
@@ -111,7 +111,7 @@ def test_operator_absent_idles(robot):
 
 @pytest.mark.parametrize("lock_base", [False, True])
 def test_limits_hold_on_every_command(lock_base):
-    robot = build_controller_robot("robots/xu_simaan_7p5mm.toml", False, lock_base=lock_base)[1]
+    robot = build_controller_robot("xu-simaan-7.5mm", False, lock_base=lock_base)[1]
     ctl = SlaveController(robot, SlaveOptions(scale=3.0))  # far beyond the workspace
     dev = ScriptedDevice(robot, "circle", amplitude_rad=math.radians(70))
     lim = robot.continuum.limits[0]

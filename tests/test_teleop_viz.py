@@ -22,14 +22,24 @@ import pytest
 from matplotlib import image as mpimg
 
 import cbr
-from teleop import messages as msg
+import teleop.messages as msg
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER
-from teleop.viz import (NODE_BASE, NODE_CONTINUUM, Frame, MeshcatClient, MeshcatServer, RobotScene, ViewerError,
-                        VizNode, chromium_screenshot, pose_matrix)
+from teleop.viz import (
+    NODE_BASE,
+    NODE_CONTINUUM,
+    Frame,
+    MeshcatClient,
+    MeshcatServer,
+    RobotScene,
+    ViewerError,
+    VizNode,
+    chromium_screenshot,
+    pose_matrix,
+)
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
-ROBOT = os.path.join(ROOT, "robots", "xu_simaan_7p5mm.toml")
-TWO = os.path.join(ROOT, "robots", "two_segment_4p2mm.toml")
+ROBOT = "xu-simaan-7.5mm"
+TWO = "two-segment-4.2mm"
 
 
 # ---------------------------------------------------------------- helpers
@@ -118,7 +128,7 @@ def alive(pid: int) -> bool:
 # ---------------------------------------------------------------- the screenshot
 
 def test_screenshot_shows_robot_and_base(server, tmp_path):
-    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url))
+    scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url))
     assert scene.warnings == []
     assert scene.draw(bent(scene)) == 1  # one request per frame
     shown = screenshot(server.web_url, str(tmp_path / "shown.png"))
@@ -133,7 +143,7 @@ def test_screenshot_shows_robot_and_base(server, tmp_path):
 
 def test_screenshot_follows_the_state(server, tmp_path):
     """Bending the robot the other way moves its pixels: the picture is the state's, not a fixed drawing."""
-    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url))
+    scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url))
     scene.draw(bent(scene, 40.0))
     a = screenshot(server.web_url, str(tmp_path / "a.png"))
     scene.draw(bent(scene, -40.0))
@@ -151,7 +161,7 @@ def test_screenshot_follows_the_state(server, tmp_path):
 
 def test_tubes_follow_the_backbones_and_disks_the_tip():
     """Tube centres are cbr's backbone curves (both segments, every backbone); the end disk is the robot tip."""
-    desc = cbr.load_robot(TWO)
+    desc = cbr.load_description(TWO)
     srv = MeshcatServer(0)
     try:
         scene = RobotScene(desc, MeshcatClient(srv.zmq_url, web_url=srv.web_url), camera=False)
@@ -198,7 +208,7 @@ def _state(seq: int, b: tuple[float, float]) -> bytes:
 
 
 def test_viz_node_draws_only_the_newest_and_counts_bad_payloads(server):
-    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
+    scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
     node = VizNode(scene, 30.0)
     for i in range(100):
         node.submit_payload("cbr/xu-simaan-7.5mm/" + TOPIC_STATE, _state(i, (0.001 * i, 0.0)))
@@ -217,7 +227,7 @@ def test_viz_node_draws_only_the_newest_and_counts_bad_payloads(server):
 def test_viz_node_thread_keeps_its_rate_under_a_1khz_producer(server):
     """A 1 kHz producer (like plant/state) and the drawing thread at 30 Hz: >= 25 frames per second are drawn
     (30 on a quiet machine; this one is shared), and the producer never waits (submit is a slot write)."""
-    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
+    scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
     node = VizNode(scene, 30.0).start()
     t_end = time.monotonic() + 3.0
     i, worst = 0, 0.0
@@ -268,7 +278,7 @@ def test_stuck_server_raises_instead_of_hanging(server):
     try:
         scene_t0 = time.monotonic()
         with pytest.raises(ViewerError, match="did not answer within 0.5 s"):
-            RobotScene(cbr.load_robot(ROBOT), client)
+            RobotScene(cbr.load_description(ROBOT), client)
         assert time.monotonic() - scene_t0 < 3.0
         with pytest.raises(ViewerError):  # a failed client stays failed, at once
             client.get_scene()
@@ -283,7 +293,7 @@ def test_viz_node_exits_with_one_line_when_its_server_dies():
     try:
         line = p.stdout.readline()
         assert "viewer at http://127.0.0.1:" in line, line
-        servers = [c for c in children(p.pid) if "--serve" in cmdline(c)]
+        servers = [c for c in children(p.pid) if "-m teleop.viz" in cmdline(c)]
         assert len(servers) == 1
         os.kill(servers[0], signal.SIGKILL)
         out, err = p.communicate(timeout=10)
@@ -315,7 +325,7 @@ def test_session_goes_on_when_the_viz_process_is_killed(tmp_path):
             if viz is None:
                 viz = next((c for c in children(p.pid) if " viz " in cmdline(c)), None)
             if viz is not None:
-                server = next((c for c in children(viz) if "--serve" in cmdline(c)), None)
+                server = next((c for c in children(viz) if "-m teleop.viz" in cmdline(c)), None)
             time.sleep(0.05)
         assert server is not None, "the session started no viz process with a meshcat server"
         web_port = int(cmdline(viz).split("--web-port ")[1].split()[0])
@@ -410,7 +420,7 @@ def test_force_arrow_and_uncompensated_prediction_come_from_the_status(server):
     long per newton; the prediction's ball sits at the tip plus the deflection; a malformed field draws nothing."""
     from teleop.transport import TOPIC_STATUS
     from teleop.viz import COLOR_FORCE, COLOR_PREDICTION, FORCE_ARROW_M_PER_N, Mesh
-    scene = RobotScene(cbr.load_robot(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
+    scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
     node = VizNode(scene, 30.0)
     b = (0.3, -0.2)
     tip_bds = scene.disk_poses(np.array([b]))[-1]
