@@ -81,7 +81,8 @@ class Robot:
     def __init__(self, description: RobotDescription, model: str = "circular", *, plant: bool = False,
                  geometry: bool = False):
         if not isinstance(description, RobotDescription):
-            raise ParameterError("description", description, "a cbr.description.RobotDescription (cbr.load_description)")
+            raise ParameterError("description", description,
+                                 "a cbr.description.RobotDescription (cbr.load_description)")
         if model not in MODELS:
             raise ParameterError("model", model, " or ".join(repr(m) for m in MODELS))
         self.description = description
@@ -225,11 +226,15 @@ class Robot:
         sol, wrench = self._loaded_start(bending_rad, force_bds_n, moment_bds_nm)
         return deflect_segment(sol.backbone_lengths_m[:3], wrench, sol.geometry, sol)
 
-    def restore(self, bending_rad, force_bds_n, moment_bds_nm=(0.0, 0.0, 0.0), target: str = "orientation") -> LoadedSegment:
+    def restore(self, bending_rad, force_bds_n, moment_bds_nm=(0.0, 0.0, 0.0),
+                target: str = "orientation") -> LoadedSegment:
         """Shape restoration (paper Sec. 5): the actuation that keeps the unloaded tip's
-        ``"orientation"`` (or ``"position-exact"``) under the wrench; lengths in ``backbone_lengths_m``."""
+        ``"orientation"`` (or ``"position-exact"``) under the wrench; lengths in ``backbone_lengths_m``.
+
+        The redundancy is resolved as the exact model's (mode 1 unless built otherwise).
+        """
         sol, wrench = self._loaded_start(bending_rad, force_bds_n, moment_bds_nm)
-        return restore_segment(sol, wrench, target)
+        return restore_segment(sol, wrench, target, self._exact_segment(0).resolution)
 
     def _exact_segment(self, segment: int) -> ExactSegment:
         if not (isinstance(segment, int) and 0 <= segment < self.n_segments):

@@ -319,7 +319,7 @@ def recording_reader(paths) -> Callable:
 
 
 def _cmd_calibrate(args) -> int:
-    from cbr.cli import attempt
+    from cbr.cli.common import attempt
 
     progress = _Progress(not args.no_progress)
 

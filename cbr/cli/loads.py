@@ -12,6 +12,8 @@ import json
 import math
 import sys
 
+from cbr.cli.common import EXIT_USAGE, add_model_options, attempt, build_segment, check_cli_angles, floats
+
 __all__ = ["add_load_commands"]
 
 _NAMES = ("1", "2", "3", "p")
@@ -19,16 +21,14 @@ _NAMES = ("1", "2", "3", "p")
 
 def add_load_commands(sub) -> None:
     """Add the ``deflect`` and ``restore`` subcommands to the subparsers ``sub`` of ``cbr``."""
-    from cbr.cli import _add_model_options
-
     d = sub.add_parser("deflect", help="deflection under a tip wrench, lengths held (Table 5, 2nd column)")
-    _add_model_options(d)
+    add_model_options(d)
     _add_load_options(d)
     d.add_argument("--lengths-mm", default=None, metavar="L1,L2,L3",
                    help="secondary backbone lengths, mm (default: the unloaded solution at --alpha-deg, --delta-deg, --mode)")
     d.set_defaults(func=_cmd_deflect)
     r = sub.add_parser("restore", help="lengths restoring the unloaded tip orientation or position (Table 5)")
-    _add_model_options(r)
+    add_model_options(r)
     _add_load_options(r)
     r.add_argument("--target", choices=("orientation", "position", "position-exact"), default="orientation",
                    help="orientation: Eq. 40; position: Eq. 41 as the paper solves it (T_py, alpha shot); "
@@ -49,13 +49,12 @@ def _add_load_options(p: argparse.ArgumentParser) -> None:
 
 
 def _setup(args):
-    from cbr.cli import _build, _check_cli_angles, _floats
     from cbr.errors import ParameterError
     from cbr.statics.loads import PlanarWrench
 
-    _check_cli_angles(args)
-    geom, res = _build(args)
-    f = _floats(args.force_n, "--force-n", (2,))
+    check_cli_angles(args)
+    geom, res = build_segment(args)
+    f = floats(args.force_n, "--force-n", (2,))
     wrench = PlanarWrench((f[0], f[1]), args.moment_nm)
     if geom.n > 1 and getattr(args, "target", None) == "position":
         raise ParameterError("--target", "position", "orientation or position-exact for --subsegments > 1")
@@ -186,8 +185,6 @@ def _plot(columns, geom, path: str) -> None:
 
 
 def _run(args, prog: str, work) -> int:
-    from cbr.cli import EXIT_USAGE, attempt
-
     ok, out = attempt(prog, lambda: work(args))
     if not ok:
         return out
@@ -214,7 +211,6 @@ def _run(args, prog: str, work) -> int:
 
 def _cmd_deflect(args) -> int:
     def work(args):
-        from cbr.cli import _floats
         from cbr.model.subsegment import solve_subsegment
         from cbr.statics.loads import PlanarWrench, deflect
 
@@ -223,7 +219,7 @@ def _cmd_deflect(args) -> int:
             return _deflect_segment(args, geom, res, wrench)
         geom = geom.subsegment(1)
         if args.lengths_mm is not None:
-            L = [v * 1e-3 for v in _floats(args.lengths_mm, "--lengths-mm", (3,))]
+            L = [v * 1e-3 for v in floats(args.lengths_mm, "--lengths-mm", (3,))]
             free = deflect(L, PlanarWrench(), geom)
             none = _state(free)
             start = free
@@ -259,7 +255,6 @@ def _cmd_restore(args) -> int:
 
 
 def _deflect_segment(args, geom, res, wrench):
-    from cbr.cli import _floats
     from cbr.model.segment import solve_segment
     from cbr.statics.loads import PlanarWrench
     from cbr.statics.segment_loads import deflect_segment
@@ -267,7 +262,7 @@ def _deflect_segment(args, geom, res, wrench):
     S = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
     none = S
     if args.lengths_mm is not None:
-        L = [v * 1e-3 for v in _floats(args.lengths_mm, "--lengths-mm", (3,))]
+        L = [v * 1e-3 for v in floats(args.lengths_mm, "--lengths-mm", (3,))]
         none = deflect_segment(L, PlanarWrench(), geom, S, args.wrench_frame)
     else:
         L = S.backbone_lengths_m[:3]
