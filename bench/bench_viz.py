@@ -36,7 +36,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import cbr  # noqa: E402
 from teleop import messages as msg  # noqa: E402
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE  # noqa: E402
-from teleop.viz import CHROMIUM_ARGS, Frame, MeshcatClient, MeshcatServer, RobotScene, VizNode, chromium_screenshot  # noqa: E402
+from teleop.viz import MeshcatClient, MeshcatServer, RobotScene, VizNode, chromium_screenshot  # noqa: E402
+from teleop.viz.scene import Frame  # noqa: E402
+from teleop.viz.screenshot import CHROMIUM_ARGS  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
@@ -111,7 +113,8 @@ def write_screenshot(png: str) -> None:
     try:
         scene = RobotScene(desc, MeshcatClient(srv.zmq_url, web_url=srv.web_url))
         scene.set_camera(distance_factor=1.0, azimuth_deg=-60.0, elevation_deg=15.0)
-        b = np.array([[math.radians(35) * 0.87, math.radians(35) * 0.5], [math.radians(-50) * 0.87, math.radians(-50) * 0.5]])
+        b = np.array([[math.radians(35) * 0.87, math.radians(35) * 0.5],
+                      [math.radians(-50) * 0.87, math.radians(-50) * 0.5]])
         T = scene.T_world_bds @ scene.disk_poses(b)[-1]
         q = (1.0, 0.0, 0.0, 0.0)
         tip = tuple(T[:3, 3])
@@ -153,8 +156,9 @@ def main() -> None:
             fi = st["frame_interval_ms"]
             return (label, f"{st['rate_hz']:.1f} Hz (frame interval p50 / p99 {fi['p50']:.1f} / {fi['p99']:.1f} ms; "
                            f"target 30 Hz), update {st['update_ms']['p50']:.2f} ms "
-                           f"wall / {st['update_cpu_ms']['p50']:.2f} ms CPU, server answer {st['request_ms']['p50']:.2f} "
-                           f"ms (p50), {st['frames']} frames, {st['superseded']} superseded, "
+                           f"wall / {st['update_cpu_ms']['p50']:.2f} ms CPU, "
+                           f"server answer {st['request_ms']['p50']:.2f} ms (p50), "
+                           f"{st['frames']} frames, {st['superseded']} superseded, "
                            f"{st['server_busy']} ticks the server was busy")
 
         rows.append(rate_row("30 Hz thread, 1 kHz producer", bench_rate(scene, a.seconds)))

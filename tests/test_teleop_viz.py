@@ -24,18 +24,9 @@ from matplotlib import image as mpimg
 import cbr
 import teleop.messages as msg
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER
-from teleop.viz import (
-    NODE_BASE,
-    NODE_CONTINUUM,
-    Frame,
-    MeshcatClient,
-    MeshcatServer,
-    RobotScene,
-    ViewerError,
-    VizNode,
-    chromium_screenshot,
-    pose_matrix,
-)
+from teleop.viz import MeshcatClient, MeshcatServer, RobotScene, ViewerError, VizNode, chromium_screenshot
+from teleop.viz.meshes import pose_matrix
+from teleop.viz.scene import NODE_BASE, NODE_CONTINUUM, Frame
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 ROBOT = "xu-simaan-7.5mm"
@@ -169,7 +160,8 @@ def test_tubes_follow_the_backbones_and_disks_the_tip():
         b = rng.uniform(-0.6, 0.6, (2, 2))
         frames = scene.segment_frames(b)
         curves = scene.robot.backbone_curves(b, 17)
-        from teleop.viz import TUBE_SIDES, tube_vertices
+        from teleop.viz.meshes import tube_vertices
+        from teleop.viz.scene import TUBE_SIDES
         for k, seg in enumerate(scene.robot.segments):
             own = frames[k]
             v, _ = tube_vertices(own, np.zeros((1, 2)), 1e-4, TUBE_SIDES)
@@ -419,7 +411,8 @@ def test_force_arrow_and_uncompensated_prediction_come_from_the_status(server):
     (BDS): the arrow starts at the drawn tip, points along the force in the world and is FORCE_ARROW_M_PER_N
     long per newton; the prediction's ball sits at the tip plus the deflection; a malformed field draws nothing."""
     from teleop.transport import TOPIC_STATUS
-    from teleop.viz import COLOR_FORCE, COLOR_PREDICTION, FORCE_ARROW_M_PER_N, Mesh
+    from teleop.viz.meshes import Mesh
+    from teleop.viz.scene import COLOR_FORCE, COLOR_PREDICTION, FORCE_ARROW_M_PER_N
     scene = RobotScene(cbr.load_description(ROBOT), MeshcatClient(server.zmq_url, web_url=server.web_url), camera=False)
     node = VizNode(scene, 30.0)
     b = (0.3, -0.2)
