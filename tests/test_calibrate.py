@@ -375,9 +375,9 @@ def test_sweep_preset_spans_the_bend_range_in_every_direction():
 
 
 def test_plant_truth_is_the_description_calibration_relative_to_the_circular_model():
-    """teleop.nodes.plant: under Eq. (36) actuation the plant's bend, averaged over delta, is theta / kappa at
+    """teleop.nodes.plant_model: under Eq. (36) actuation the plant's bend, averaged over delta, is theta / kappa at
     every bend (the exact model contributes only its anisotropy, zero-mean over delta)."""
-    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.plant_model import PlantOptions, TruePlant
 
     desc = cbr.load_description(ROBOT)
     plant = TruePlant(desc, PlantOptions(), log=open(os.devnull, "w"))

@@ -214,7 +214,7 @@ def test_compensation_follows_turns_of_the_plane_warm(target):
 
 def test_radial_gain_table_matches_the_plants():
     """cbr's mean radial gain of the exact robot (exact inverses) against the simulated plant's (its table)."""
-    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.plant_model import PlantOptions, TruePlant
     from teleop.nodes.tip_load import one_subsegment_geometry
 
     desc = cbr.load_description("xu-simaan-7.5mm")
@@ -230,7 +230,7 @@ def test_truth_with_the_plants_gain_follows_the_plants_kinematics():
     """The loaded truth's actuation (lengths from q) with the plant's radial gain: at zero load its tip
     turns with q as the plant's unloaded kinematics does (within 2 % at 15-20 deg, where without the
     gain it is 3-25 % off): the compensation's target and the plant's then agree."""
-    from teleop.nodes.plant import PlantOptions, TruePlant
+    from teleop.nodes.plant_model import PlantOptions, TruePlant
     from teleop.nodes.tip_load import one_subsegment_geometry, pose_sps, rotvec_of
 
     desc = cbr.load_description("xu-simaan-7.5mm")

@@ -14,7 +14,7 @@ from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collect
 
 import cbr
 from cbr.kinematics.wholebody import WholeBodyRobot
-from teleop.nodes.slave import PLANT_WATCHDOG_S, Flags, State
+from teleop.nodes.slave_controller import PLANT_WATCHDOG_S, Flags, State
 from teleop.transport import Node, loopback_endpoint, make_config, open_session
 
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from teleop import messages as m
 from teleop.errors import DecodeError
-from teleop.nodes.slave import SlaveController, SlaveOptions, build_controller_robot
+from teleop.nodes.slave_controller import SlaveController, SlaveOptions, build_controller_robot
 
 #: Malformed payloads required per message type; payloads generated per type (some damage leaves a valid
 #: message: a flipped bit in a sequence number, a float overwritten with 0.0; those must decode correctly).

@@ -7,7 +7,7 @@ import numpy as np
 
 import cbr
 from cbr.kinematics.wholebody import WholeBodyRobot
-from teleop.nodes.plant import PlantOptions, TruePlant
+from teleop.nodes.plant_model import PlantOptions, TruePlant
 
 ROBOT = "xu-simaan-7.5mm"
 DT = 1e-3

@@ -15,7 +15,7 @@ from nodes import PERIOD_MS, PREFIX, ROBOT, SCHED_SLACK_MS, WATCHDOG_MS, Collect
 from nodes import stop_node as _stop
 
 import teleop.messages as msg
-from teleop.nodes.slave import State
+from teleop.nodes.slave_controller import State
 from teleop.transport import TOPIC_MASTER, Node, loopback_endpoint, make_config, open_session
 
 
@@ -121,8 +121,8 @@ def _predicted_static_error_m(uncalibrated: bool) -> float:
     """RMS tip error of the circle when the controller's q is applied statically to the true (exact) plant."""
     import cbr
     from teleop.nodes.master import ScriptedDevice
-    from teleop.nodes.plant import PlantOptions, TruePlant
-    from teleop.nodes.slave import build_controller_robot
+    from teleop.nodes.plant_model import PlantOptions, TruePlant
+    from teleop.nodes.slave_controller import build_controller_robot
     desc, whole = build_controller_robot(ROBOT, uncalibrated)
     ctl_robot = whole.continuum
     plant = TruePlant(cbr.load_description(ROBOT), PlantOptions(), log=open(os.devnull, "w"))

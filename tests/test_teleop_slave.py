@@ -9,7 +9,7 @@ import pytest
 import teleop.messages as msg
 from cbr.kinematics.ik import InfeasibleConfigurationError
 from teleop.nodes.master import ScriptedDevice
-from teleop.nodes.slave import Flags, SlaveController, SlaveOptions, State, build_controller_robot
+from teleop.nodes.slave_controller import Flags, SlaveController, SlaveOptions, State, build_controller_robot
 
 MS = 1_000_000
 

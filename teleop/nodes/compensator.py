@@ -1,4 +1,4 @@
-"""Online tip-load compensation beside the 1 kHz loop (issue 10): a thread, and the offline acceptance.
+"""Online tip-load compensation beside the 1 kHz loop (a thread or a process of its own), and its offline trial.
 
 :class:`OnlineCompensation` is one step: measured (applied q, actuation forces)
 -> wrench estimate (:class:`cbr.statics.estimation.WrenchEstimator`, through the
@@ -13,17 +13,17 @@ a tuple of three finite floats, never NaN).  A step that raises a library error
 (:class:`cbr.errors.CbrError`) keeps the last correction and counts the error by
 type; a correction larger than ``max_correction_m`` is refused the same way.
 
-:func:`offline_trial` is the acceptance as the lead will measure it once wired,
-without zenoh: a plain loop at the compensation rate over a trajectory, the
-commanded bend -> circular q (the slave's calibrated model) -> the truth under
-the load (:class:`teleop.nodes.tip_load.LoadedTruth`) -> measured forces with noise ->
+:func:`offline_trial` measures the compensation without zenoh: a plain loop at the compensation
+rate over a trajectory, the commanded bend -> circular q (the slave's calibrated model) -> the truth
+under the load (:class:`teleop.nodes.tip_load.LoadedTruth`) -> measured forces with noise ->
 estimate -> restore -> corrected q -> truth; tip errors against the unloaded truth
 of the same command, with and without compensation.
 
 Wiring (one subsegment; the shipped 7.5 mm robot)
 -------------------------------------------------
-Plant, with a tip load: ``truth = LoadedTruth(geometry, kappa_plant, load, 0.0)`` and
-``tt = TruthThread(truth, 100-200 Hz).start()``; per 1 kHz tick after ``TruePlant.step``:
+Plant, with a tip load (:mod:`teleop.nodes.plant`): ``tt = TruthProcess(geometry, kappa_plant, load,
+100-200 Hz).start()`` (or ``TruthThread(LoadedTruth(geometry, kappa_plant, load, 0.0), rate).start()``);
+per 1 kHz tick after ``TruePlant.step_bds``:
 ``tt.set_q(q_applied)``, ``r = tt.read()``; if r: ``p, R = r.apply(p, R)`` (the table's
 unloaded pose plus the truth's deflection) and publish ``r.tau_n`` plus seeded noise with
 ``r.q_m`` (the command these forces belong to).  Slave: ``ct = CompensatorProcess(geometry,
@@ -64,11 +64,12 @@ from cbr.statics.estimation import (
     WrenchEstimator,
     wrench_from_bds,
 )
+from cbr.statics.loads import deflect
 from teleop.nodes.tip_load import LoadedTruth, PeriodicThread, TipLoad, pose_sps, rotvec_of
 from teleop.workers import Pacer, SeqBlock, SpawnedWorker, worker_process_setup
 
-__all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "CommandLead", "offline_trial", "TrialResult",
-           "circular_q", "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M", "MAX_LEAD_S"]
+__all__ = ["OnlineCompensation", "CompensatorThread", "CompensatorProcess", "CommandLead", "offline_trial",
+           "TrialResult", "circular_q", "COMPENSATOR_RATE_HZ", "MAX_CORRECTION_M", "MAX_LEAD_S"]
 
 COMPENSATOR_RATE_HZ = 100.0
 #: The compensator's radial-gain table (cbr.statics.compensation.radial_gain_table) reaches this bend (rad).
@@ -167,10 +168,9 @@ class OnlineCompensation:
         return pose_sps(self._predict(q_cmd_m, estimate)[1])
 
     def _predict(self, q_cmd_m, estimate: WrenchEstimate):
-        from cbr.statics import loads as _L
         bd = self.actuation.unloaded(q_cmd_m)
         w = rotate_plane(estimate.wrench, estimate.state.delta_rad, bd.delta_rad)
-        return bd, _L.deflect(bd.lengths_m, w, self.geometry, start=estimate.state)
+        return bd, deflect(bd.lengths_m, w, self.geometry, start=estimate.state)
 
     def reset(self) -> None:
         self.estimator.reset()
@@ -304,7 +304,8 @@ def _worker(inputs, outputs, stop, geometry, kappa, target, sigma, components, r
                             *vals[0:3], *pred])
             else:
                 _, o = sout.read()
-                o[9], o[10], o[11] = float(ct.stats.steps), float(sum(ct.stats.errors.values())), float(ct.stats.refused)
+                o[9], o[10] = float(ct.stats.steps), float(sum(ct.stats.errors.values()))
+                o[11] = float(ct.stats.refused)
                 o[12], o[13] = comp_ms, wall_ms
                 sout.write(o)
         pacer.wait()
@@ -369,8 +370,8 @@ class CompensatorProcess(SpawnedWorker):
     """
 
     def __init__(self, geometry: SubsegmentGeometry | None = None, kappa: float = 1.0, target: str = "orientation",
-                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"), rate_hz: float = COMPENSATOR_RATE_HZ,
-                 max_correction_m: float = MAX_CORRECTION_M, radial_gain="exact"):
+                 sigma_tau_n: float = DEFAULT_SIGMA_TAU_N, components=("fx", "fy"),
+                 rate_hz: float = COMPENSATOR_RATE_HZ, max_correction_m: float = MAX_CORRECTION_M, radial_gain="exact"):
         if target not in COMPENSATION_TARGETS:
             raise ParameterError("target", target, " | ".join(COMPENSATION_TARGETS))
         super().__init__(_worker, "compensator", _IN, _OUT,

@@ -29,10 +29,15 @@ import math
 import os
 import select
 import sys
+import termios
 import time
+import tty
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 
 import cbr
 import teleop.messages as msg
@@ -40,7 +45,7 @@ from cbr.robots import DEFAULT_ROBOT
 from teleop.clock import RateLoop, StopFlag, loop_thread_setup
 from teleop.errors import ConfigError
 from teleop.geometry import matmul3, matrix_from_rotvec, quat_from_matrix, quat_multiply
-from teleop.nodes.slave import MOTION_SCALE
+from teleop.nodes.slave_controller import MOTION_SCALE
 from teleop.transport import TOPIC_MASTER, Node, key_prefix, open_session
 
 __all__ = ["MASTER_RATE_HZ", "DeviceSample", "DeviceAdapter", "ScriptedDevice", "FileDevice", "RecordingDevice",
@@ -192,9 +197,6 @@ class RecordingDevice(_SampledDevice):
     """
 
     def __init__(self, path: str | Path):
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
-
         p = Path(path)
         t_, p_, q_, b_ = [], [], [], []
         self.skipped = 0
@@ -231,8 +233,6 @@ class KeyboardDevice:
     """Terminal keyboard (cbreak mode, non-blocking reads); keys in KEY_HELP."""
 
     def __init__(self):
-        import termios
-        import tty
         if not sys.stdin.isatty():
             raise ConfigError("--master keyboard needs a terminal on stdin")
         self._fd = sys.stdin.fileno()
@@ -265,7 +265,6 @@ class KeyboardDevice:
         return DeviceSample(tuple(self.pos), quat_from_matrix(self.R), self.present, self.clutch)
 
     def close(self) -> None:
-        import termios
         termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
 
 

@@ -1,4 +1,4 @@
-"""Tip loads for the simulated plant and its loaded truth (issue 10).  SI units, BDS frame.
+"""Tip loads for the simulated plant and its loaded truth.  SI units, BDS frame.
 
 Tip loads (:class:`TipLoad`): a force (and moment) on the end disk as a function of
 the tip pose, in the base frame BDS:
@@ -53,10 +53,12 @@ from cbr.statics import loads as _L
 from cbr.statics.compensation import ActuationModel
 from cbr.statics.estimation import tau_of, wrench_from_bds
 from cbr.statics.loads import LoadedSubsegment, PlanarWrench
-from teleop.workers import SpawnedWorker
+from teleop.errors import ConfigError
+from teleop.workers import Pacer, SeqBlock, SpawnedWorker, worker_process_setup
 
-__all__ = ["one_subsegment_geometry", "TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth", "TruthSample", "TruthThread",
-           "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of", "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
+__all__ = ["one_subsegment_geometry", "TipLoad", "NoLoad", "ConstantForce", "SpringContact", "LoadedTruth",
+           "TruthSample", "TruthThread", "TruthProcess", "TruthReading", "PeriodicThread", "pose_sps", "rotvec_of",
+           "TRUTH_RATE_HZ", "DEFAULT_TAU_SIGMA_N"]
 
 TRUTH_RATE_HZ = 100.0
 DEFAULT_TAU_SIGMA_N = 0.01
@@ -72,7 +74,6 @@ _PLANE_JUMP_RAD = math.radians(30.0)
 def one_subsegment_geometry(desc, what: str, plant: bool) -> SubsegmentGeometry:
     """The only subsegment of a one-segment robot description, as the loaded model here needs (the plant's
     pitch radius when ``plant``, else the controller's); ``ConfigError`` naming ``what`` needs it otherwise."""
-    from teleop.errors import ConfigError
     if len(desc.segments) != 1 or len(desc.segments[0].geometry.subsegment_lengths_m) != 1:
         raise ConfigError(f"{what} needs a robot of one segment of one subsegment (the loaded model of "
                           f"teleop.nodes.tip_load); {desc.source} has {len(desc.segments)} segments")
@@ -432,7 +433,6 @@ _SAMPLE = 19
 
 
 def _truth_worker(inputs, outputs, stop, geometry, kappa, load, seed, rate_hz, gain) -> None:
-    from teleop.workers import Pacer, SeqBlock, worker_process_setup
     worker_process_setup()
     truth = LoadedTruth(geometry, kappa, load, sigma_tau_n=0.0, seed=seed, radial_gain=gain)
     sin, sout = SeqBlock(inputs), SeqBlock(outputs)

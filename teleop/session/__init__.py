@@ -37,7 +37,7 @@ from cbr.robots import DEFAULT_ROBOT
 from teleop.clock import StopFlag
 from teleop.errors import DecodeError, TeleopError
 from teleop.geometry import matmul3, matrix_from_quat, rotation_angle, transpose3
-from teleop.nodes.slave import State
+from teleop.nodes.slave_controller import State
 from teleop.results import RESULT_PREFIX, parse_result
 from teleop.transport import (
     TOPIC_LOAD,
