@@ -60,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE.mcap")
     pl.add_argument("--rate", type=float, default=1.0, help="x the recorded speed (default 1)")
     pl.add_argument("--loop", action="store_true", help="start again at the end (until SIGINT or q)")
-    pl.add_argument("--start", type=float, default=0.0, metavar="S", help="from this offset after the first message (s)")
+    pl.add_argument("--start", type=float, default=0.0, metavar="S",
+                    help="from this offset after the first message (s)")
     pl.add_argument("--end", type=float, default=None, metavar="S", help="up to this offset (s; default the end)")
     pl.add_argument("--topics", action="append", default=[], metavar="GLOB",
                     help="only topics matching (after cbr/<robot>/, or whole keys; repeatable, comma-separated)")
@@ -228,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
             print(format_summary(s))
             if a.summary_json:
                 with open(a.summary_json, "w") as fh:
-                    json.dump(s, fh, indent=2, default=str)
-            bad = [n for n, c in s["exit_codes"].items() if c != 0]
+                    json.dump(s.to_dict(), fh, indent=2, default=str)
+            bad = [n for n, c in s.exit_codes.items() if c != 0]
             if bad:
                 print(f"teleop session: {', '.join(bad)} exited with errors", file=sys.stderr)
                 return 1

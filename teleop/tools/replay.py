@@ -432,7 +432,7 @@ def recorded_tracking(path: str | Path) -> dict:
         for ch, m in _chain(first, it):
             if is_derived_topic(ch.topic):
                 continue
-            mon._on(ch.topic, m.data, m.log_time)
+            mon.on_message(ch.topic, m.data)
             if ch.topic.endswith("/master/pose"):
                 m_first = m.log_time if m_first is None else m_first
                 m_last = m.log_time
@@ -463,7 +463,7 @@ def resimulate(path: str | Path, stop: StopFlag, robot_file: str | None = None, 
     """Drive a live slave and plant with the recording's master stream; the new and the recorded figures.
 
     Returns ``{recorded, new, robot_file, uncalibrated}``: ``recorded`` from :func:`recorded_tracking`,
-    ``new`` the session summary of the new run.
+    ``new`` the session summary of the new run (:meth:`teleop.session.SessionSummary.to_dict`).
     """
     from cbr.robots import DEFAULT_ROBOT
     from teleop.session import SessionOptions, run_session
@@ -480,10 +480,10 @@ def resimulate(path: str | Path, stop: StopFlag, robot_file: str | None = None, 
     new = run_session(SessionOptions(seconds=span + RESIM_STARTUP_S, robot_file=robot, master=str(path),
                                      uncalibrated=uncalibrated, record=record,
                                      extra_master_args=["--seconds", f"{span + 0.002:.6f}"]), stop, log=log)
-    bad = {n: c for n, c in new["exit_codes"].items() if c != 0}
+    bad = {n: c for n, c in new.exit_codes.items() if c != 0}
     if bad:
         raise TeleopError(f"the resimulated session's nodes failed: {bad}")
-    return {"recorded": rec, "new": new, "robot_file": robot, "uncalibrated": uncalibrated}
+    return {"recorded": rec, "new": new.to_dict(), "robot_file": robot, "uncalibrated": uncalibrated}
 
 
 def format_resimulation(r: dict) -> str:
