@@ -154,10 +154,10 @@ def restore_thread_scheduling(saved) -> None:
         pass
 
 
-def loop_thread_setup(realtime: bool = True) -> dict:
+def loop_thread_setup(realtime: bool = True, priority: int = RT_LOOP_PRIORITY) -> dict:
     """For the thread that runs a 1 kHz loop, once its node is set up: freeze the objects made so far
     out of the garbage collector's way (collections then scan only the loop's own garbage: tens of us
-    instead of ms) and, when ``realtime``, move the thread to :func:`loop_cpu` at ``RT_LOOP_PRIORITY``."""
+    instead of ms) and, when ``realtime``, move the thread to :func:`loop_cpu` at SCHED_FIFO ``priority``."""
     import gc
     gc.collect()
     gc.freeze()
@@ -171,7 +171,7 @@ def loop_thread_setup(realtime: bool = True) -> dict:
             applied["loop_cpu"] = cpu
         except OSError:
             pass
-    applied["loop_scheduler"] = _set_fifo(RT_LOOP_PRIORITY)
+    applied["loop_scheduler"] = _set_fifo(priority)
     return applied
 
 

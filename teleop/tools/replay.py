@@ -32,20 +32,30 @@ import os
 import queue
 import select
 import sys
+import termios
 import threading
 import time
+import tty
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
+import numpy as np
+from tqdm import tqdm
+
+import cbr
 import cbr.robots as robots
-from teleop.clock import Histogram, StopFlag
+from cbr.robots import DEFAULT_ROBOT
+from teleop.clock import Histogram, StopFlag, loop_thread_setup, restore_thread_scheduling, thread_scheduling
 from teleop.errors import ConfigError, TeleopError
 from teleop.nodes.recorder import is_derived_topic
 from teleop.recording.reader import open_scanner, read_summary
+from teleop.session import Monitor, SessionOptions, run_session
+from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
 
-__all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "viz_sink", "viz_process", "recorded_robot_file", "ReplayOptions", "ReplayPlan", "plan_replay", "run_replay",
-           "recorded_tracking", "resimulate", "format_resimulation", "MAX_RATE"]
+__all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "viz_sink", "viz_process", "recorded_robot_file", "ReplayOptions",
+           "ReplayPlan", "plan_replay", "run_replay", "recorded_tracking", "resimulate", "format_resimulation",
+           "MAX_RATE"]
 
 #: Sleep until this long before a message's deadline, then spin (ns).
 SPIN_NS = 200_000
@@ -61,6 +71,10 @@ RESIM_STARTUP_S = 5.0
 REPLAY_PRIORITY = 30
 #: A sink: ``sink(key, payload, log_time_ns)``, called after each publish.
 Sink = Callable[[str, bytes, int], None]
+#: The progress bar: ``[####------]  t / duration s  x<rate>  <n> msgs[ loop k][ PAUSED (space: resume)]``.
+_BAR_FORMAT = "[{bar:30}] {n:7.2f}/{total:.2f} s  {desc}"
+#: Its terminal's size when the terminal reports none (a new pseudo-terminal's is 0 x 0).
+_BAR_COLUMNS, _BAR_ROWS = 100, 24
 _END = object()
 
 
@@ -162,9 +176,6 @@ class _Keyboard:
     """Space toggles pause, q quits (stdin in cbreak mode, restored on close)."""
 
     def __init__(self):
-        import termios
-        import tty
-
         self._fd = sys.stdin.fileno()
         self._saved = termios.tcgetattr(self._fd)
         tty.setcbreak(self._fd)
@@ -179,17 +190,33 @@ class _Keyboard:
         return out
 
     def close(self) -> None:
-        import termios
-
         termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
 
 
-def _bar(frac: float, t_s: float, total_s: float, rate: float, n: int, paused: bool, loop: int) -> str:
-    w = 30
-    k = int(max(0.0, min(1.0, frac)) * w)
+class _ProgressBar(tqdm):
+    """tqdm drawn by the replay thread alone: tqdm's monitor thread (which would wake up in the replay
+    and take the GIL) stays off."""
+
+    monitor_interval = 0
+
+
+def _progress_bar(total_s: float, log: TextIO, show: bool) -> tqdm:
+    """The replay's progress bar on ``log`` (nothing drawn unless ``show``); :func:`_draw` updates it."""
+    try:
+        size = os.get_terminal_size(log.fileno())
+        columns, rows = size.columns or _BAR_COLUMNS, size.lines or _BAR_ROWS
+    except (AttributeError, OSError, ValueError):
+        columns, rows = _BAR_COLUMNS, _BAR_ROWS
+    return _ProgressBar(total=total_s, file=log, disable=not show, bar_format=_BAR_FORMAT, ascii="-#",
+                        ncols=columns, nrows=rows, leave=True)
+
+
+def _draw(bar: tqdm, t_s: float, rate: float, n: int, paused: bool, loop: int) -> None:
     state = " PAUSED (space: resume)" if paused else ""
     lp = f" loop {loop + 1}" if loop else ""
-    return f"\r[{'#' * k}{'-' * (w - k)}] {t_s:7.2f}/{total_s:.2f} s  x{rate:g}  {n} msgs{lp}{state}   "
+    bar.n = t_s
+    bar.set_description_str(f"x{rate:g}  {n} msgs{lp}{state}", refresh=False)
+    bar.refresh()
 
 
 def _replay_thread_setup(priority: int = REPLAY_PRIORITY) -> dict:
@@ -201,12 +228,8 @@ def _replay_thread_setup(priority: int = REPLAY_PRIORITY) -> dict:
     waits at most one GIL switch interval for it), whereas a reader on a busy CPU could be preempted
     holding the GIL and stall the replay for the other process's time slice.  zenoh's threads stay off it.
     """
-    from teleop.clock import _set_fifo, loop_thread_setup
-
-    applied = loop_thread_setup(realtime=True)  # the slave loop's placement and priority ...
-    if applied["loop_scheduler"] != "other":
-        applied["loop_scheduler"] = _set_fifo(priority)  # ... below it, so a slave on this machine preempts us
-    return applied
+    # the slave loop's placement, below its priority: a slave on this machine preempts us
+    return loop_thread_setup(realtime=True, priority=priority)
 
 
 def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks: list[Sink] | None = None,
@@ -216,9 +239,6 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     Returns ``{path, published (per topic), messages, loops, late_over_1ms, timing_error_us {n, p50, p99,
     max}, wall_s}``; the timing error is publish time minus deadline (us, 1-us bins), over every message.
     """
-    from teleop.clock import restore_thread_scheduling, thread_scheduling
-    from teleop.transport import Node, open_session
-
     plan = plan_replay(path, o)
     sinks = list(sinks or [])
     lo, hi = plan.window_ns
@@ -265,12 +285,11 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
     show = sys.stderr.isatty() if o.progress is None else o.progress
     kb = None
     if (_foreground_tty() if o.keyboard is None else o.keyboard):
-        import termios
-
         try:
             kb = _Keyboard()
         except (OSError, ValueError, termios.error):
             kb = None
+    bar = None
     saved_sched = thread_scheduling()
     rt = _replay_thread_setup(REPLAY_PRIORITY)
     errs = Histogram(100_000)  # 1-us bins: constant memory however long (or often looped) the replay
@@ -297,6 +316,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
         t_fill = time.monotonic() + 2.0
         while q.qsize() < READ_AHEAD - 1 and th.is_alive() and time.monotonic() < t_fill:
             time.sleep(0.005)
+        bar = _progress_bar(span_ns * 1e-9, log, show)
         gc_was = gc.isenabled()
         gc.disable()
         publish = node.publish
@@ -337,8 +357,7 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                                 quit_ = True
                     if show and now - last_draw > 100_000_000:
                         last_draw = now
-                        log.write(_bar((t_log - lo) / span_ns, t_now_s, span_ns * 1e-9, o.rate, n, paused, loops))
-                        log.flush()
+                        _draw(bar, t_now_s, o.rate, n, paused, loops)
                     if quit_ or stop.is_set():
                         break
                     if paused:
@@ -379,8 +398,8 @@ def run_replay(config, path: str | Path, o: ReplayOptions, stop: StopFlag, sinks
                 break
         if kb is not None:
             kb.close()
-        if show:
-            log.write("\n")
+        if bar is not None:
+            bar.close()  # the last state stays on the terminal
         for s in sinks:
             close = getattr(s, "close", None)
             if callable(close):
@@ -412,11 +431,6 @@ def recorded_tracking(path: str | Path) -> dict:
     {position_m, angle_rad, samples}, ``latency_us`` {p50, p99, n}, ``slave`` {states},
     ``master_span_s`` (s), ``robot_file`` (the recorded one, None if it is not here) and ``calibrated``.
     """
-    import cbr
-    from cbr.robots import DEFAULT_ROBOT
-    from teleop.session import Monitor
-    from teleop.transport import Node, make_config, open_session
-
     plan = plan_replay(path, ReplayOptions())
     fh, sc = open_scanner(path)
     node = None
@@ -444,8 +458,6 @@ def recorded_tracking(path: str | Path) -> dict:
         raise ConfigError(f"{str(path)!r}: {sc.stop_reason}; `teleop recover` rewrites it")
     if m_first is None:
         raise ConfigError(f"{str(path)!r}: no master stream (.../master/pose) to resimulate")
-    import numpy as np
-
     lat = np.asarray(mon.latency_ns, dtype=float) / 1e3
     return {"tracking_rms": {"position_m": _rms(mon.err_p), "angle_rad": _rms(mon.err_a),
                              "bending_angle_rad": _rms(mon.err_bend), "samples": len(mon.err_p)},
@@ -465,9 +477,6 @@ def resimulate(path: str | Path, stop: StopFlag, robot_file: str | None = None, 
     Returns ``{recorded, new, robot_file, uncalibrated}``: ``recorded`` from :func:`recorded_tracking`,
     ``new`` the session summary of the new run (:meth:`teleop.session.SessionSummary.to_dict`).
     """
-    from cbr.robots import DEFAULT_ROBOT
-    from teleop.session import SessionOptions, run_session
-
     rec = recorded_tracking(path)
     robot = robot_file or rec["robot_file"] or DEFAULT_ROBOT
     if not robots.resolve(robot).is_file():
@@ -499,7 +508,8 @@ def format_resimulation(r: dict) -> str:
         ("robot file", str(rec["robot_file"] or "?"), r["robot_file"]),
         ("controller", "calibrated" if rec["calibrated"] else "uncalibrated",
          "uncalibrated" if r["uncalibrated"] else "calibrated"),
-        ("tracking RMS, true tip (mm)", f(rec["tracking_rms"]["position_m"], 1e3), f(new["tracking_rms"]["position_m"], 1e3)),
+        ("tracking RMS, true tip (mm)", f(rec["tracking_rms"]["position_m"], 1e3),
+         f(new["tracking_rms"]["position_m"], 1e3)),
         ("orientation RMS (deg)", f(rec["tracking_rms"]["angle_rad"], deg, "{:.2f}"),
          f(new["tracking_rms"]["angle_rad"], deg, "{:.2f}")),
         ("bending angle RMS (deg)", f(rec["tracking_rms"]["bending_angle_rad"], deg, "{:.2f}"),
@@ -507,7 +517,8 @@ def format_resimulation(r: dict) -> str:
         ("tracking RMS, tracker (mm)", f(rec["tracking_rms_tracker"]["position_m"], 1e3),
          f(new["tracking_rms_tracker"]["position_m"], 1e3)),
         ("samples (following)", str(rec["tracking_rms"]["samples"]), str(new["tracking_rms"]["samples"])),
-        ("latency p50 / p99 (us)", f"{f(rec['latency_us']['p50'], fmt='{:.0f}')} / {f(rec['latency_us']['p99'], fmt='{:.0f}')}",
+        ("latency p50 / p99 (us)",
+         f"{f(rec['latency_us']['p50'], fmt='{:.0f}')} / {f(rec['latency_us']['p99'], fmt='{:.0f}')}",
          f"{f(new['latency_us']['p50'], fmt='{:.0f}')} / {f(new['latency_us']['p99'], fmt='{:.0f}')}"),
         ("slave states", " -> ".join(rec["slave"]["states"]), " -> ".join(new["slave"]["states"])),
     ]
@@ -516,14 +527,13 @@ def format_resimulation(r: dict) -> str:
     out = [f"{x:<{a}}  {y:>{b}}  {z}" for x, y, z in rows]
     e0, e1 = rec["tracking_rms"]["position_m"], new["tracking_rms"]["position_m"]
     if e0 and e1 and math.isfinite(e0) and math.isfinite(e1):
-        out.append(f"{'difference':<{a}}  {'':>{b}}  {f(e1 - e0, 1e3, '{:+.3f}')} mm ({e1 / e0:.2f}x the recorded error)")
+        out.append(f"{'difference':<{a}}  {'':>{b}}  {f(e1 - e0, 1e3, '{:+.3f}')} mm "
+                   f"({e1 / e0:.2f}x the recorded error)")
     return "\n".join(out)
 
 
 def recorded_robot_file(path: str | Path) -> str:
     """The robot file named by the recording's ``robot`` metadata record if it exists here, else the default."""
-    from cbr.robots import DEFAULT_ROBOT
-
     fh, sc = open_scanner(path)
     try:
         for _ in sc.messages():  # the metadata records come before the first message
@@ -537,7 +547,6 @@ def recorded_robot_file(path: str | Path) -> str:
 def viz_process(robot_file: str | None, path: str | Path, replay_port: int):
     """``teleop viz`` as its own process (``--viz``), subscribed to the replay's listen port ``replay_port``:
     it draws at its own rate and never takes the replay's GIL.  ``stop()`` it after the replay."""
-    from teleop.transport import free_port, loopback_endpoint
     from teleop.viz import VizProcess
 
     return VizProcess(robot_file or recorded_robot_file(path), [loopback_endpoint(replay_port)], free_port())
@@ -550,7 +559,6 @@ def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
     only hands payloads over.  ``robot_file`` defaults to the recording's robot.  The sink's ``close()``
     stops the drawing thread and the meshcat server.
     """
-    import cbr
     from teleop import viz
 
     robot = robot_file or recorded_robot_file(path)
