@@ -28,8 +28,8 @@ import numpy as np
 import cbr
 from cbr.model.params import SubsegmentGeometry
 from cbr.model.subsegment import solve_subsegment
+from cbr.statics import _rows, loads
 from cbr.statics import estimation as E
-from cbr.statics import loads
 from cbr.statics.loads import PlanarWrench
 from teleop.nodes import compensator as TC
 from teleop.nodes import tip_load as TL
@@ -114,7 +114,7 @@ def speed(g, steps: int) -> None:
     u = st.as_vector()
     c0 = time.thread_time()
     for _ in range(200):
-        loads._evaluate(u, g, st.turn_base, st.wrench, True)
+        _rows.evaluate(u, g, st.turn_base, st.wrench, True)
     ev = (time.thread_time() - c0) / 200 * 1e3
     cpu = 1e3 * float(np.median(T["step (thread CPU)"]))
     print(f"one evaluation of the loaded rows with their Jacobian: {ev:.3f} ms CPU; the step costs {cpu / ev:.1f} of them")

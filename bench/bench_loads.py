@@ -24,7 +24,7 @@ from timing import median_ms
 import cbr
 from cbr.model.params import SubsegmentGeometry
 from cbr.model.subsegment import solve_subsegment
-from cbr.statics import loads
+from cbr.statics import _rows, loads
 
 BUDGET_MS = 5.0
 BUDGET_N10_MS = 20.0
@@ -43,11 +43,11 @@ def main() -> None:
     L = s0.length_m[:3]
     d = loads.deflect(L, w, g, start=s0)
     w2 = loads.PlanarWrench((0.0, -0.51))
-    u = loads._u_from_unloaded(s0)
+    u = _rows.u_from_unloaded(s0)
     turn = tuple(bool(v) for v in s0.turning)
     rows = [
-        ("evaluate rows + Jacobian", lambda: loads._evaluate(u, g, turn, w, True), None),
-        ("evaluate rows only", lambda: loads._evaluate(u, g, turn, w, False), None),
+        ("evaluate rows + Jacobian", lambda: _rows.evaluate(u, g, turn, w, True), None),
+        ("evaluate rows only", lambda: _rows.evaluate(u, g, turn, w, False), None),
         ("deflect from unloaded", lambda: loads.deflect(L, w, g, start=s0), BUDGET_MS),
         ("deflect, warm (load +2 %)", lambda: loads.deflect(L, w2, g, start=d), BUDGET_MS),
         ("deflect, cold start", lambda: loads.deflect(L, w, g), None),

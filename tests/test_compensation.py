@@ -16,8 +16,8 @@ import pytest
 
 import cbr
 from cbr.model.params import SubsegmentGeometry
+from cbr.statics import _newton, loads
 from cbr.statics import compensation as C
-from cbr.statics import loads
 from cbr.statics.loads import PlanarWrench
 from teleop.nodes import compensator as TC
 from teleop.nodes import tip_load as TL
@@ -166,13 +166,13 @@ def test_truth_follows_turns_of_the_plane_without_homotopies(monkeypatch, theta_
     geom = one_subsegment_geometry(desc, "the test", plant=True)
     kappa = desc.segments[0].plant_calibration.kappa
     calls = []
-    real = loads._solve
+    real = _newton.solve
 
     def counting(*a, **k):
         calls.append(1)
         return real(*a, **k)
 
-    monkeypatch.setattr(loads, "_solve", counting)
+    monkeypatch.setattr(_newton, "solve", counting)
     truth = TL.LoadedTruth(geom, kappa, TL.ConstantForce((0.5, 0.0, 0.0)), 0.0)
     worst = 0
     for k in range(480):

@@ -16,7 +16,7 @@ import cbr
 from cbr.model.params import SubsegmentGeometry
 from cbr.model.segment import SegmentGeometry, solve_segment
 from cbr.model.subsegment import full_constraints, solve_subsegment
-from cbr.statics import loads
+from cbr.statics import _newton, _problem, _rows, loads
 from cbr.statics import segment_loads as LS
 from cbr.statics.loads import PlanarWrench
 
@@ -59,15 +59,15 @@ def _units_off(value, printed, decimals):
 
 def test_jacobian_matches_central_differences(deflected):
     u = deflected.as_vector()
-    rs, cs = loads._scales(GEOM)
-    _, J = loads._evaluate(u, GEOM, deflected.turn_base, LOAD)
+    rs, cs = _rows.scales(GEOM)
+    _, J = _rows.evaluate(u, GEOM, deflected.turn_base, LOAD)
     for k in range(14):
         h = 1e-6 * cs[k]
         up, um = u.copy(), u.copy()
         up[k] += h
         um[k] -= h
-        fd = (loads._evaluate(up, GEOM, deflected.turn_base, LOAD, False)[0]
-              - loads._evaluate(um, GEOM, deflected.turn_base, LOAD, False)[0]) / (2 * h)
+        fd = (_rows.evaluate(up, GEOM, deflected.turn_base, LOAD, False)[0]
+              - _rows.evaluate(um, GEOM, deflected.turn_base, LOAD, False)[0]) / (2 * h)
         assert np.abs((J[:, k] - fd) * cs[k] / rs).max() < 1e-6, k
 
 
@@ -76,14 +76,14 @@ def test_rows_agree_with_the_papers_full_constraints():
     rng = np.random.default_rng(7)
     for _ in range(10):
         s = solve_subsegment(math.radians(rng.uniform(10, 50)), rng.uniform(0, 2 * math.pi), GEOM, RES2)
-        u = loads._u_from_unloaded(s)
+        u = _rows.u_from_unloaded(s)
         u[:8] += rng.normal(0, 0.3, 8)
         u[8:12] *= 1 + rng.normal(0, 0.05, 4)
         w = PlanarWrench(tuple(rng.normal(0, 1, 2)), rng.normal(0, 0.01))
         f, phi = np.hypot(u[:4], u[4:8]), np.arctan2(u[4:8], u[:4])
         ref = full_constraints(f, phi, u[8:12], u[12], u[13], GEOM, f_ext=w.force_n, m_ext=w.moment_nm,
                                    turn_base=np.array(s.turning))
-        rows, _ = loads._evaluate(u, GEOM, tuple(s.turning), w, False)
+        rows, _ = _rows.evaluate(u, GEOM, tuple(s.turning), w, False)
         if not np.all(np.isfinite(ref)):
             continue
         np.testing.assert_allclose(rows[[0, 1, 2]], ref[[0, 1, 5]], atol=1e-12)
@@ -92,7 +92,7 @@ def test_rows_agree_with_the_papers_full_constraints():
 
 def test_q_delta_reduces_to_the_unloaded_row(unloaded):
     """Unloaded, Q_delta = 2 r sin(alpha/2) sum_i sin(delta_i) F_i = 0 and both out-of-plane rows vanish."""
-    rows, _ = loads._evaluate(loads._u_from_unloaded(unloaded), GEOM, tuple(unloaded.turning), PlanarWrench(), False)
+    rows, _ = _rows.evaluate(_rows.u_from_unloaded(unloaded), GEOM, tuple(unloaded.turning), PlanarWrench(), False)
     di = unloaded.delta_rad + cbr.model.params.BETA * np.arange(3)
     expect = 2 * GEOM.pitch_radius_m * math.sin(unloaded.alpha_rad / 2) * np.sum(np.sin(di) * unloaded.force_signed_n[:3])
     assert abs(rows[3] - expect) < 1e-15
@@ -158,7 +158,7 @@ def test_position_paper_variant_is_the_nested_shooting(alpha_deg, force_n):
     w = PlanarWrench(force_n, 0.0)
     sol = loads.restore(s0.alpha_rad, s0.delta_rad, w, GEOM, RES2, "position", unloaded=s0)
     turn = tuple(bool(v) for v in s0.turning)
-    u0 = loads._u_from_unloaded(s0)
+    u0 = _rows.u_from_unloaded(s0)
 
     def inner(alpha):
         prob, u, *_ = loads._restore_at_alpha(alpha, s0, u0, w, GEOM, RES2, turn)
@@ -166,7 +166,7 @@ def test_position_paper_variant_is_the_nested_shooting(alpha_deg, force_n):
 
     def ty_off(alpha):
         prob, u = inner(alpha)
-        return loads._evaluate(u, GEOM, prob.turn_base, w, False)[0][15] - s0.tip_position_sps_m[1]
+        return _rows.evaluate(u, GEOM, prob.turn_base, w, False)[0][15] - s0.tip_position_sps_m[1]
 
     a = brentq(ty_off, sol.alpha_rad - 0.05, sol.alpha_rad + 0.05, xtol=1e-15, rtol=1e-15)
     assert abs(a - sol.alpha_rad) < 1e-10
@@ -391,7 +391,7 @@ def test_segment_of_one_equals_the_subsegment_solve(unloaded, deflected):
 
 
 def test_batched_rows_equal_one_subsegment_at_a_time():
-    """loads._evaluate_batch (what the n-subsegment rows use) is loads._evaluate on each block: rows and
+    """_rows.evaluate_batch (what the n-subsegment rows use) is _rows.evaluate on each block: rows and
     Jacobian, subsegments of different lengths, under a wrench, off the solution."""
     G = SegmentGeometry((20e-3, 25e-3, 30e-3))
     S = solve_segment(math.radians(20), math.radians(40), G, RES2)
@@ -402,26 +402,26 @@ def test_batched_rows_equal_one_subsegment_at_a_time():
     blocks[:, 13] = U[-1]
     subs = [G.subsegment(t) for t in (1, 2, 3)]
     w = PlanarWrench((0.3, -0.7), 0.004)
-    R, J = loads._evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w)
+    R, J = _rows.evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w)
     for t in range(3):
-        r, j = loads._evaluate(blocks[t], subs[t], turn[t], w)
+        r, j = _rows.evaluate(blocks[t], subs[t], turn[t], w)
         np.testing.assert_allclose(R[t], r, rtol=1e-13, atol=1e-18)
         np.testing.assert_allclose(J[t], j, rtol=1e-13, atol=1e-15)
-    R2, J2 = loads._evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w, jacobian=False)
+    R2, J2 = _rows.evaluate_batch(blocks, [g.length_m for g in subs], subs[0], turn, w, jacobian=False)
     assert J2 is None and np.array_equal(R2, R)
 
 
 @pytest.mark.parametrize("d", [1, 2])
 def test_lu_split_equals_the_qr_split(d, monkeypatch):
-    """The SQP's Jacobian split (loads._Split): by LU (large problems) as by the complete QR (small ones): the
+    """The SQP's Jacobian split (_newton._Split): by LU (large problems) as by the complete QR (small ones): the
     same null space, minimum-norm step and (on the row space) multipliers, 130 rows, d redundancies."""
     rng = np.random.default_rng(11 + d)
     Js = rng.normal(size=(130, 130 + d))
     c = rng.normal(size=130)
     g = Js.T @ rng.normal(size=130)
-    lu = loads._Split(Js)
-    monkeypatch.setattr(loads, "LU_SPLIT_FROM", 10 ** 9)
-    qr = loads._Split(Js)
+    lu = _newton._Split(Js)
+    monkeypatch.setattr(_newton, "LU_SPLIT_FROM", 10 ** 9)
+    qr = _newton._Split(Js)
     assert lu.lu and not qr.lu
     np.testing.assert_allclose(lu.Z @ lu.Z.T, qr.Z @ qr.Z.T, atol=1e-13)
     np.testing.assert_allclose(lu.Z.T @ lu.Z, np.eye(d), atol=1e-13)
@@ -442,7 +442,7 @@ def test_segment_jacobian_matches_central_differences(frame, target):
                                                                                    "position-exact": 2}[target]],
                               True, RES2)
     _, J, _, _ = prob.evaluate(U)
-    cs = np.concatenate([np.tile(loads._scales(G.subsegment(1))[1][:13], 3), [1.0]])
+    cs = np.concatenate([np.tile(_rows.scales(G.subsegment(1))[1][:13], 3), [1.0]])
     for k in range(len(U)):
         h = 1e-6 * cs[k]
         up, um = U.copy(), U.copy()
@@ -554,10 +554,10 @@ def _near_a_base_fold(g):
     secondary's base curvature is below 5 % of the largest: a load then takes it through its fold."""
     for delta_deg in np.arange(0.0, 360.0, 5.0):
         s0 = solve_subsegment(math.radians(23.0), math.radians(float(delta_deg)), g)
-        u0 = loads._u_from_unloaded(s0)
+        u0 = _rows.u_from_unloaded(s0)
         turn = tuple(bool(v) for v in s0.turning)
-        rows, J = loads._evaluate(u0, g, turn, PlanarWrench())
-        M0 = loads._base_curvature(u0, rows, J, g)[0]
+        rows, J = _rows.evaluate(u0, g, turn, PlanarWrench())
+        M0 = _rows.base_curvature(u0, rows, J, g)[0]
         j = int(np.argmin(np.abs(M0)))
         if abs(M0[j]) < 0.05 * np.abs(M0).max() and j < 3:
             return s0, u0, turn, j
@@ -566,19 +566,19 @@ def _near_a_base_fold(g):
 
 def test_turning_point_through_the_base_in_one_newton_solve():
     """Under the load a backbone's turning point passes its base (its base curvature changes sign):
-    the step that leaves the domain is bent back onto it (loads._onto_folds), so the full load is
+    the step that leaves the domain is bent back onto it (_folds._onto_folds), so the full load is
     reached in one Newton solve from the unloaded state; the result is checked against the ODE."""
     g = SubsegmentGeometry()
     s0, u0, turn, j = _near_a_base_fold(g)
-    rows_i = loads._R_EQ + (loads._R_QD,) + loads._R_COMP + (loads._R_LP,) + loads._R_LS
+    rows_i = _rows.R_EQ + (_rows.R_QD,) + _rows.R_COMP + (_rows.R_LP,) + _rows.R_LS
     targets = np.zeros(14)
     targets[11:14] = s0.length_m[:3]
     crossed = 0
     for f in np.linspace(-0.6, 0.6, 13):
         w = PlanarWrench((0.0, float(f)))
-        prob = loads._Problem(g, turn, w, rows_i, tuple(range(14)), targets)
-        u, it, resid, _ = loads._solve(prob, u0)
-        sol = loads._build(prob, u, it, resid)
+        prob = _problem.Problem(g, turn, w, rows_i, tuple(range(14)), targets)
+        u, it, resid, _ = _newton.solve(prob, u0)
+        sol = _newton.build(prob, u, it, resid)
         x, y, th, k = _integrate(sol.force_sps_n[j], sol.m_nm[j], sol.chord_sps_m[j], g.EI[j], sol.length_m[j])
         scale = float(np.linalg.norm(sol.chord_sps_m[j]))
         assert abs(x - sol.chord_sps_m[j, 0]) / scale < 1e-8 and abs(th + sol.alpha_rad) < 1e-8
@@ -599,8 +599,8 @@ def test_solution_on_a_base_fold_against_ode():
     def signed_m0(fy):
         sol = loads.deflect(L, PlanarWrench((0.0, fy)), g, start=s0)
         u = sol.as_vector()
-        rows, J = loads._evaluate(u, g, sol.turn_base, sol.wrench)
-        return float(loads._base_curvature(u, rows, J, g)[0][j])
+        rows, J = _rows.evaluate(u, g, sol.turn_base, sol.wrench)
+        return float(_rows.base_curvature(u, rows, J, g)[0][j])
 
     fs = np.linspace(-0.6, 0.6, 13)
     vals = [signed_m0(float(f)) for f in fs]

@@ -25,7 +25,8 @@ def add_load_commands(sub) -> None:
     _add_model_options(d)
     _add_load_options(d)
     d.add_argument("--lengths-mm", default=None, metavar="L1,L2,L3",
-                   help="secondary backbone lengths, mm (default: the unloaded solution at --alpha-deg, --delta-deg, --mode)")
+                   help="secondary backbone lengths, mm "
+                        "(default: the unloaded solution at --alpha-deg, --delta-deg, --mode)")
     d.set_defaults(func=_cmd_deflect)
     r = sub.add_parser("restore", help="lengths restoring the unloaded tip orientation or position (Table 5)")
     _add_model_options(r)
@@ -74,9 +75,9 @@ def _segment_state(sol) -> dict:
     d = subs[0]
     L = sol.backbone_lengths_m
     if isinstance(sol, SegmentSolution):
-        from cbr.statics.segment_loads import _as_loaded_like, _tip
+        from cbr.statics.segment_loads import unloaded_tip_base_m
 
-        tip_b = _tip(_as_loaded_like(sol))
+        tip_b = unloaded_tip_base_m(sol)
     else:
         tip_b = sol.tip_position_base_m
     return {

@@ -1,4 +1,4 @@
-"""Online compensation of a tip wrench by shape restoration (issue 10; paper Sec. 5, Eqs. 40-41).
+"""Online compensation of a tip wrench by shape restoration (paper Sec. 5, Eqs. 40-41).
 
 One step: the commanded actuation ``q_cmd`` (3,) m -> the unloaded state it
 commands (:class:`ActuationModel`) -> the lengths that restore that state's tip
@@ -38,7 +38,11 @@ from cbr.errors import CbrError, ConvergenceError, ParameterError
 from cbr.model.circular import STANDARD_ANGULAR_POSITIONS_RAD
 from cbr.model.params import Resolution, SubsegmentGeometry, mode1
 from cbr.model.subsegment import SubsegmentSolution, solve_subsegment
-from cbr.statics import loads as _L
+from cbr.statics._equilibrium import check_lengths
+from cbr.statics._folds import retry_on_folds
+from cbr.statics._newton import MAX_ANGLE_STEP_RAD, angle_step_rad, build, continuation, solve, wrap_angle_rad
+from cbr.statics._problem import Problem
+from cbr.statics._rows import C_A, C_D, R_COMP, R_EQ, R_LP, R_QD, R_TX, R_TY, base_curvature, evaluate, u_from_unloaded
 from cbr.statics.loads import LoadedSubsegment, PlanarWrench
 
 __all__ = ["ActuationModel", "Bend", "Compensator", "CompensationResult", "CompensationError", "COMPENSATION_TARGETS",
@@ -99,7 +103,8 @@ class CompensationError(CbrError):
     def __init__(self, message: str, q_cmd_m, wrench: PlanarWrench | None, target: str, cause: Exception | None):
         self.q_cmd_m = tuple(float(v) for v in np.ravel(q_cmd_m))
         self.wrench, self.target, self.cause = wrench, target, cause
-        super().__init__(f"{message} (target {target}, q_cmd = {np.round(np.array(self.q_cmd_m) * 1e3, 6).tolist()} mm, "
+        q_mm = np.round(np.array(self.q_cmd_m) * 1e3, 6).tolist()
+        super().__init__(f"{message} (target {target}, q_cmd = {q_mm} mm, "
                          f"wrench {wrench})" + (f": {cause}" if cause is not None else ""))
 
 
@@ -287,7 +292,7 @@ class ActuationModel:
     def command(self, lengths_m, warm: SubsegmentSolution | None = None, near: "Bend | None" = None) -> np.ndarray:
         """The command q (3,) m that realises the secondary lengths ``lengths_m`` (3,) m
         (linearised from ``near`` when close enough, as :meth:`lengths`)."""
-        Ls = _L._check_lengths(lengths_m)
+        Ls = check_lengths(lengths_m)
         q_own = Ls - self.geometry.length_m
         c = self._common_near(q_own, near)
         if c is None:
@@ -358,10 +363,10 @@ def _check3(name, v) -> np.ndarray:
 
 
 @dataclass
-class _TargetProblem(_L._Problem):
+class _TargetProblem(Problem):
     """A restoration with alpha and delta free and held by target rows (so that a warm start is the
     previous solution itself, a valid point, whatever the new targets): the interface of
-    :class:`cbr.statics.loads._Problem` with extra rows after ``rows``: ``sum_i L_i - sum_lengths_m``
+    :class:`cbr.statics._problem.Problem` with extra rows after ``rows``: ``sum_i L_i - sum_lengths_m``
     (if not None), ``alpha - alpha_rad`` (if not None) and ``delta - delta_rad``.
     """
 
@@ -376,15 +381,15 @@ class _TargetProblem(_L._Problem):
         self.rs = np.append(self.rs, extra)
 
     def residual(self, u, jacobian=True):
-        rows, J = _L._evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
+        rows, J = evaluate(u, self.geom, self.turn_base, self.wrench, jacobian)
         self.last = (np.array(u, float), self.turn_base, rows)
-        self.base_curvature = _L._base_curvature(u, rows, J, self.geom) if J is not None else None
+        self.base_curvature = base_curvature(u, rows, J, self.geom) if J is not None else None
         extra, Jx = [], []
         if self.sum_lengths_m is not None:
             extra.append(rows[11] + rows[12] + rows[13] - self.sum_lengths_m)
             if J is not None:
                 Jx.append(J[11] + J[12] + J[13])
-        for col, value in ((_L._C_A, self.alpha_rad), (_L._C_D, self.delta_rad)):
+        for col, value in ((C_A, self.alpha_rad), (C_D, self.delta_rad)):
             if value is None:
                 continue
             extra.append(float(u[col]) - value)
@@ -443,7 +448,7 @@ def _newton(prob: _TargetProblem, u0, tol: float = RESTORE_TOL, max_iter: int = 
                 chord = False
             c_new, Js_new = prob.residual(u_new)
             if c_new is None:  # a base fold?
-                u_new, c_new, Js_new = _L.retry_on_folds(prob, u, u_new, bc)
+                u_new, c_new, Js_new = retry_on_folds(prob, u, u_new, bc)
             if c_new is not None and float(np.abs(c_new).max()) <= max(2.0 * resid, 1e-8):
                 break
             prob.base_curvature, prob.turn_base = bc, turn
@@ -503,7 +508,7 @@ class Compensator:
 
     def _problem(self, bd: "Bend", wrench: PlanarWrench, turn):
         g = self.geometry
-        rows = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,)
+        rows = R_EQ + (R_QD,) + R_COMP + (R_LP,)
         cols = tuple(range(14))
         if self.target == "orientation":
             if self.resolution is None:
@@ -512,7 +517,7 @@ class Compensator:
                                       delta_rad=bd.delta_rad)
             return _TargetProblem(g, turn, wrench, rows, cols, np.zeros(len(rows)), self.resolution,
                                   alpha_rad=bd.alpha_rad, delta_rad=bd.delta_rad)
-        rows = rows + (_L._R_TX, _L._R_TY)
+        rows = rows + (R_TX, R_TY)
         targets = np.zeros(len(rows))
         targets[-2:] = bd.tip_position_sps_m[:2]
         return _TargetProblem(g, turn, wrench, rows, cols, targets, delta_rad=bd.delta_rad)
@@ -520,7 +525,7 @@ class Compensator:
     def _restore(self, bd: "Bend", wrench: PlanarWrench) -> tuple[LoadedSubsegment, bool]:
         """The restored equilibrium: from the previous step's (a valid point; the new targets are
         rows), else from the unloaded loads with the load applied at once or in growing fractions
-        (:func:`cbr.statics.loads._continuation`)."""
+        (:func:`cbr.statics._newton.continuation`)."""
         prev = self.prev
         err: Exception | None = None
         for warm in ((True, False) if prev is not None else (False,)):
@@ -528,23 +533,23 @@ class Compensator:
                 u0, turn = prev.restored.as_vector(), prev.restored.turn_base
                 # the plane held at the command's delta: the previous one taken next to it (the unloaded
                 # solve wraps delta into [-pi, pi); a 2 pi jump made the warm start useless)
-                u0[_L._C_D] = bd.delta_rad + _L.wrap_angle_rad(u0[_L._C_D] - bd.delta_rad)
+                u0[C_D] = bd.delta_rad + wrap_angle_rad(u0[C_D] - bd.delta_rad)
             else:
-                u0, turn = _L._u_from_unloaded(bd.solution), tuple(bool(v) for v in bd.solution.turning)
+                u0, turn = u_from_unloaded(bd.solution), tuple(bool(v) for v in bd.solution.turning)
             try:
                 if warm:
                     prob = self._problem(bd, wrench, turn)
                     if self.target == "position" or self.resolution is None:
                         u, it, resid, lam = _newton(prob, u0, self.tol)
                     else:
-                        u, it, resid, lam = _L._solve(prob, u0)
+                        u, it, resid, lam = solve(prob, u0)
                 else:
-                    prob, u, it, resid, lam = _L._continuation(lambda sc: self._problem(bd, wrench.scaled(sc), turn),
-                                                               u0, wrench)
-                if _L.angle_step_rad(u, u0) > _L.MAX_ANGLE_STEP_RAD:
-                    err = ConvergenceError("restoration jumped to another branch", resid, it, float(u[_L._C_A]))
+                    prob, u, it, resid, lam = continuation(lambda sc: self._problem(bd, wrench.scaled(sc), turn),
+                                                           u0, wrench)
+                if angle_step_rad(u, u0) > MAX_ANGLE_STEP_RAD:
+                    err = ConvergenceError("restoration jumped to another branch", resid, it, float(u[C_A]))
                     continue
-                return _L._build(prob, u, it, resid, lam), warm
+                return build(prob, u, it, resid, lam), warm
             except ConvergenceError as exc:
                 err = exc
         raise err

@@ -1,4 +1,4 @@
-"""Tip-wrench estimation from the actuation forces (issue 10), through the exact loaded model.
+"""Tip-wrench estimation from the actuation forces, through the exact loaded model.
 
 What is measured: the three actuation forces ``tau_i`` (N, > 0 when the actuator
 pulls; paper Eq. 34, what load cells in the actuation unit give) and the three
@@ -13,7 +13,7 @@ equilibrium (alpha, delta and the 12 backbone loads) -> ``tau = g_x`` of the
 secondaries.  The inverse solves the 14 model rows of that deflection and the
 three measurement equations together: a Gauss-Newton iteration in the
 backbone loads, angles and the free wrench components, each step one
-evaluation of the rows with their analytic Jacobian (:func:`cbr.statics.loads._evaluate`).
+evaluation of the rows with their analytic Jacobian (:func:`cbr.statics._rows.evaluate`).
 Eliminating the model rows gives the exact (implicit-function) Jacobian
 ``d tau / d wrench`` at fixed lengths, so the wrench step is a weighted
 least-squares step; warm starts along a trajectory take 2-3 iterations.
@@ -63,8 +63,13 @@ import numpy as np
 from cbr.errors import CbrError, ConvergenceError, ParameterError
 from cbr.model.params import SubsegmentGeometry, check_finite
 from cbr.model.segment import rotation_bds_from_sps
-from cbr.statics import loads as _L
-from cbr.statics.loads import LoadedSubsegment, PlanarWrench
+from cbr.statics._equilibrium import check_lengths
+from cbr.statics._folds import retry_on_folds
+from cbr.statics._newton import build
+from cbr.statics._problem import Problem
+from cbr.statics._rows import R_COMP, R_EQ, R_LP, R_LS, R_QD
+from cbr.statics.compensation import ActuationModel
+from cbr.statics.loads import LoadedSubsegment, PlanarWrench, deflect
 
 __all__ = ["WrenchEstimate", "WrenchEstimator", "ObservabilityError", "EstimationError", "COMPONENTS",
            "tau_of", "tau_sensitivity", "singular_values", "wrench_from_bds", "wrench_to_bds",
@@ -85,7 +90,7 @@ _STEP_TOL_N = 1e-6
 _CHORD_BELOW = 1e-5
 #: ... and the scaled model rows below this (3 nm in lengths: 6e-5 N of tau at 30 deg).
 _MODEL_TOL = 1e-7
-_MODEL_ROWS = _L._R_EQ + (_L._R_QD,) + _L._R_COMP + (_L._R_LP,) + _L._R_LS
+_MODEL_ROWS = R_EQ + (R_QD,) + R_COMP + (R_LP,) + R_LS
 
 
 class EstimationError(ConvergenceError):
@@ -212,10 +217,10 @@ def _check_vec3(name: str, v, allowed: str) -> np.ndarray:
     return a
 
 
-def _model_problem(geom: SubsegmentGeometry, turn, wrench: PlanarWrench, lengths: np.ndarray) -> "_L._Problem":
+def _model_problem(geom: SubsegmentGeometry, turn, wrench: PlanarWrench, lengths: np.ndarray) -> Problem:
     targets = np.zeros(len(_MODEL_ROWS))
     targets[11:14] = lengths
-    return _L._Problem(geom, tuple(turn), wrench, _MODEL_ROWS, tuple(range(14)), targets)
+    return Problem(geom, tuple(turn), wrench, _MODEL_ROWS, tuple(range(14)), targets)
 
 
 def _linearise(prob, c, Js, Jinv=None):
@@ -301,9 +306,8 @@ class WrenchEstimator:
         if not isinstance(start, LoadedSubsegment):
             # the unloaded mode-1 bend with these lengths' differential part (loads.deflect's default
             # start, the circular model's angles, is far off at large bends), then the lengths themselves
-            from cbr.statics.compensation import ActuationModel
             bend = ActuationModel(self.geometry, 1.0, tol_rad=1e-8).bend(lengths - self.geometry.length_m)
-            start = _L.deflect(lengths, PlanarWrench(), self.geometry, start=bend.solution)
+            start = deflect(lengths, PlanarWrench(), self.geometry, start=bend.solution)
         return start, w0
 
     def estimate(self, lengths_m, tau_n, start: LoadedSubsegment | None = None) -> WrenchEstimate:
@@ -312,7 +316,7 @@ class WrenchEstimator:
         Raises ParameterError (bad input, straight lengths), EstimationError (no convergence),
         ObservabilityError (``strict`` and a direction unobservable), BucklingError.
         """
-        L = _L._check_lengths(lengths_m)
+        L = check_lengths(lengths_m)
         tau_m = _check_vec3("tau_n", tau_n, "3 finite actuation forces in N")
         st, w = self._start(L, start)
         geom = self.geometry
@@ -365,7 +369,7 @@ class WrenchEstimator:
                     chord = False
                 c_new, Js_new = prob.residual(u_new)
                 if c_new is None:  # a base fold?
-                    u_new, c_new, Js_new = _L.retry_on_folds(prob, u, u_new, bc_now)
+                    u_new, c_new, Js_new = retry_on_folds(prob, u, u_new, bc_now)
                 if c_new is not None:
                     break
                 prob.base_curvature, prob.turn_base = bc_now, turn_now
@@ -376,7 +380,7 @@ class WrenchEstimator:
             resid = float(np.abs(c).max())
         else:
             raise EstimationError("wrench estimation did not converge", resid, _MAX_ITER, prob.wrench, float(u[12]))
-        state = _L._build(prob, u, it, resid)
+        state = build(prob, u, it, resid)
         std = 1.0 / np.maximum(sv, 1e-300)
         sv_plain = np.linalg.svd(G[:, free] * scale, compute_uv=False)
         Vo = Vt[obs]

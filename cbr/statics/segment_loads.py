@@ -9,7 +9,7 @@ and the common bending-plane angle delta: U has 13 n + 1 entries, block t at
 Rows, all with analytic partials:
 
 * per subsegment (in SPS^(t)): Eq. (12) compatibility (6) and primary length (1),
-  from :func:`cbr.statics.loads._evaluate`;
+  from :func:`cbr.statics._rows.evaluate`;
 * per subsegment, equilibrium of the free body distal of the disk at its tip
   (the paper's Eq. 2 rewritten for the free body): force x, y and moment z
   about G_p^(t) of its backbones' tip loads balance the external wrench, the
@@ -25,7 +25,7 @@ Rows, all with analytic partials:
 
 The paper shoots on alpha^(1) and solves the subsegments one after the other;
 here the same equations are solved together by one Newton / null-space SQP
-(:func:`cbr.statics.loads._solve`), warm-started from the unloaded segment, which
+(:func:`cbr.statics._newton.solve`), warm-started from the unloaded segment, which
 carries the wrench into every subsegment frame consistently at each iterate.
 """
 
@@ -39,10 +39,14 @@ import numpy as np
 from cbr.errors import ConvergenceError, ParameterError
 from cbr.model.params import Resolution, mode2
 from cbr.model.segment import BackboneTotals, SegmentGeometry, SegmentSolution, rotation_bds_from_sps
-from cbr.statics import loads as _L
+from cbr.statics._equilibrium import PlanarWrench, check_lengths
+from cbr.statics._newton import build, continuation, homotopy, solve
+from cbr.statics._problem import Problem
+from cbr.statics._rows import base_curvature_batch, evaluate_batch, scales, u_from_unloaded
+from cbr.statics.loads import SAME_LENGTH_M
 
 __all__ = ["LoadedSegment", "deflect_segment", "deflect_segment_delta_held", "restore_segment", "potential_energy_j",
-           "SEGMENT_TARGETS", "WRENCH_FRAMES"]
+           "unloaded_tip_base_m", "SEGMENT_TARGETS", "WRENCH_FRAMES"]
 
 SEGMENT_TARGETS = ("orientation", "position-exact")
 #: "base": the proximal SPS^(n), fixed in the BDS; "subsegment": SPS^(1) of the distal subsegment.
@@ -69,7 +73,7 @@ class LoadedSegment(BackboneTotals):
 
     geometry: SegmentGeometry
     subsegments: tuple  #: LoadedSubsegment per subsegment, distal first
-    wrench: _L.PlanarWrench
+    wrench: PlanarWrench
     wrench_frame: str
     iterations: int
     residual: float
@@ -96,16 +100,16 @@ def potential_energy_j(sol: "LoadedSegment") -> float:
     return float(U - f @ sol.tip_position_base_m + sol.wrench.moment_nm * sol.alpha_rad.sum())
 
 
-def deflect_segment_delta_held(lengths_m, delta_rad: float, wrench: _L.PlanarWrench, start: "LoadedSegment"):
+def deflect_segment_delta_held(lengths_m, delta_rad: float, wrench: PlanarWrench, start: "LoadedSegment"):
     """Eq. (42) with delta held and the Q_delta row dropped; returns (LoadedSegment, sum Q_delta).
 
     For the energy check of the out-of-plane condition."""
     geom = start.geometry
     U0, turn = _u_loaded(start)
-    L = _L._check_lengths(lengths_m)
+    L = check_lengths(lengths_m)
     prob = _SegmentProblem(geom, turn, wrench, start.wrench_frame, "lengths", L, False, None, float(delta_rad),
                            drop_q_delta=True)
-    U, it, resid, _ = _L._solve(prob, U0)
+    U, it, resid, _ = solve(prob, U0)
     prob.residual(U, jacobian=False)
     return _result(prob, U, it, resid), prob.q_delta
 
@@ -122,11 +126,11 @@ def _tip(subs) -> np.ndarray:
 
 
 class _SegmentProblem:
-    """The rows above for given active row groups; the interface of :class:`cbr.statics.loads._Problem`."""
+    """The rows above for given active row groups; the interface of :class:`cbr.statics._problem.Problem`."""
 
     shoot = False  #: no shooting row (the paper's position variant is for one subsegment)
 
-    def __init__(self, geom: SegmentGeometry, turn_base, wrench: _L.PlanarWrench, frame: str, target: str,
+    def __init__(self, geom: SegmentGeometry, turn_base, wrench: PlanarWrench, frame: str, target: str,
                  target_value, free_delta: bool, resolution: Resolution | None = None, delta_fixed=None,
                  drop_q_delta: bool = False):
         self.geom, self.n = geom, geom.n
@@ -142,7 +146,7 @@ class _SegmentProblem:
         n = self.n
         N = 13 * n + 1
         self.ci = np.arange(N) if free_delta else np.arange(N - 1)
-        rs_loc, cs_loc = _L._scales(self.sub_geom[0])
+        rs_loc, cs_loc = scales(self.sub_geom[0])
         self.cs = np.concatenate([np.tile(cs_loc[:13], n), [1.0]])[self.ci]
         self.angle_cols = tuple(13 * t + 12 for t in range(n)) + ((N - 1,) if free_delta else ())
         sF, sM, Lsub = rs_loc[0], rs_loc[2], self.sub_geom[0].length_m
@@ -160,12 +164,12 @@ class _SegmentProblem:
         n = self.n
         N = 13 * n + 1
         delta = float(U[-1])
-        zero = _L.PlanarWrench()
+        zero = PlanarWrench()
         blocks = np.empty((n, 14))
         blocks[:, :13] = np.reshape(U[:13 * n], (n, 13))
         blocks[:, 13] = delta
         # every subsegment's rows in one batch (the same tubes and pitch radius; their own lengths)
-        R_all, J_all = _L._evaluate_batch(blocks, self._sub_lengths, self.sub_geom[0], self.turn_base, zero, jacobian)
+        R_all, J_all = evaluate_batch(blocks, self._sub_lengths, self.sub_geom[0], self.turn_base, zero, jacobian)
         self._batch = (blocks, R_all, J_all)  # for residual()'s base curvatures
         loc_rows = list(R_all)
         loc_J = list(J_all) if jacobian else [None] * n
@@ -278,7 +282,7 @@ class _SegmentProblem:
         J = np.vstack(Jr) if jacobian else None
         return rows, J, loc_rows, loc_J
 
-    # -- the interface used by cbr.statics.loads._solve ----------------------------------
+    # -- the interface used by cbr.statics._newton.solve ----------------------------------
     def full_vector(self, u):
         return u
 
@@ -291,7 +295,7 @@ class _SegmentProblem:
         self.last = (U.copy(), self.turn_base, loc_rows)
         blocks, R_all, J_all = self._batch
         if jacobian and bool(np.all(np.isfinite(R_all))):
-            M0, dM0 = _L._base_curvature_batch(blocks, R_all, J_all, self.sub_geom[0])
+            M0, dM0 = base_curvature_batch(blocks, R_all, J_all, self.sub_geom[0])
             self.base_curvature = list(zip(M0, dM0))
         else:
             self.base_curvature = None
@@ -318,7 +322,7 @@ class _SegmentProblem:
 
     def objective(self, U):
         """Eq. (23) on the distal subsegment's force magnitudes (as the unloaded segment solver)."""
-        p1 = _L._Problem(self.sub_geom[0], self.turn_base[0], self.wrench, (0,), tuple(range(12)), np.zeros(1),
+        p1 = Problem(self.sub_geom[0], self.turn_base[0], self.wrench, (0,), tuple(range(12)), np.zeros(1),
                          self.resolution)
         u = np.concatenate([U[:13], [U[-1]]])
         val, g12, H12 = p1.objective(u)
@@ -331,7 +335,7 @@ class _SegmentProblem:
 
 
 def _u_segment(sol: SegmentSolution) -> tuple[np.ndarray, tuple]:
-    blocks = [_L._u_from_unloaded(s)[:13] for s in sol.subsegments]
+    blocks = [u_from_unloaded(s)[:13] for s in sol.subsegments]
     U = np.concatenate(blocks + [[sol.delta_rad]])
     turn = tuple(tuple(bool(v) for v in s.turning) for s in sol.subsegments)
     return U, turn
@@ -349,12 +353,12 @@ def _result(prob: _SegmentProblem, U, it, resid) -> LoadedSegment:
     subs = []
     # each subsegment's share of the wrench is not a separate load; store the external wrench for reference
     for t in range(prob.n):
-        sp = _L._Problem(prob.sub_geom[t], prob.turn_base[t], _L.PlanarWrench(), (0,), tuple(range(14)), np.zeros(1))
+        sp = Problem(prob.sub_geom[t], prob.turn_base[t], PlanarWrench(), (0,), tuple(range(14)), np.zeros(1))
         u = np.concatenate([U[13 * t:13 * t + 13], [U[-1]]])
         last = getattr(prob, "last", None)
         if last is not None and last[1] == prob.turn_base and np.array_equal(last[0], U):
             sp.last = (u, prob.turn_base[t], last[2][t])
-        s = _L._build(sp, u, it, resid)
+        s = build(sp, u, it, resid)
         subs.append(s)
     return LoadedSegment(prob.geom, tuple(subs), prob.wrench, prob.frame, it, resid)
 
@@ -367,34 +371,35 @@ def _check(frame):
 def _solve_with_homotopy(make, U0, wrench):
     if wrench.is_zero:
         prob = make(1.0)
-        U, it, resid, _ = _L._solve(prob, U0)
+        U, it, resid, _ = solve(prob, U0)
         return prob, U, it, resid
-    prob, U, it, resid, _ = _L._continuation(make, U0, wrench)
+    prob, U, it, resid, _ = continuation(make, U0, wrench)
     return prob, U, it, resid
 
 
-def deflect_segment(lengths_m, wrench: _L.PlanarWrench, geometry: SegmentGeometry, start: SegmentSolution | LoadedSegment,
+def deflect_segment(lengths_m, wrench: PlanarWrench, geometry: SegmentGeometry, start: SegmentSolution | LoadedSegment,
                     wrench_frame: str = "base") -> LoadedSegment:
     """Eq. (42): total secondary lengths (3,) held under ``wrench``; every alpha^(t) and delta free.
 
     ``start``: the unloaded segment (or a loaded one) near the answer.
     """
     _check(wrench_frame)
-    L = _L._check_lengths(lengths_m)
+    L = check_lengths(lengths_m)
     U0, turn = _u_loaded(start) if isinstance(start, LoadedSegment) else _u_segment(start)
     L_start = start.backbone_lengths_m[:3]
-    if np.abs(L_start - L).max() > _L._SAME_LENGTH_M:
+    if np.abs(L_start - L).max() > SAME_LENGTH_M:
         def make_l(s):
-            return _SegmentProblem(geometry, turn, _L.PlanarWrench(), wrench_frame, "lengths",
+            return _SegmentProblem(geometry, turn, PlanarWrench(), wrench_frame, "lengths",
                                    L_start + s * (L - L_start), True)
 
         def fail(s_done, exc):
             return ConvergenceError(f"segment forward kinematics: lengths followed up to {100 * s_done:.3g} %",
-                                    getattr(exc, "residual", float("nan")), getattr(exc, "iterations", 0), exc.alpha_rad)
+                                    getattr(exc, "residual", float("nan")), getattr(exc, "iterations", 0),
+                                    exc.alpha_rad)
 
         if isinstance(start, LoadedSegment) and not start.wrench.is_zero:
             raise ParameterError("start", "loaded", "an unloaded start when the lengths change")
-        prob_l, U0 = _L._homotopy(make_l, U0, fail)[:2]
+        prob_l, U0 = homotopy(make_l, U0, fail)[:2]
         turn = prob_l.turn_base
 
     def make(s):
@@ -404,7 +409,7 @@ def deflect_segment(lengths_m, wrench: _L.PlanarWrench, geometry: SegmentGeometr
     return _result(prob, U, it, resid)
 
 
-def restore_segment(unloaded: SegmentSolution, wrench: _L.PlanarWrench, target: str = "orientation",
+def restore_segment(unloaded: SegmentSolution, wrench: PlanarWrench, target: str = "orientation",
                     resolution: Resolution | None = None, wrench_frame: str = "base") -> LoadedSegment:
     """Eq. (40) (``orientation``: total bend kept, Eq. 23 on the distal loads resolves the
     redundancy) or Eq. (41) (``position-exact``: G_p^(1) kept in the base frame, square);
@@ -418,7 +423,7 @@ def restore_segment(unloaded: SegmentSolution, wrench: _L.PlanarWrench, target: 
     if target == "orientation":
         value = [float(unloaded.alpha_rad.sum())]
     else:
-        value = _tip(_as_loaded_like(unloaded))
+        value = unloaded_tip_base_m(unloaded)
 
     def make(s):
         return _SegmentProblem(geom, turn, wrench.scaled(s), wrench_frame, target, value, False,
@@ -437,3 +442,9 @@ class _ChordView:
 def _as_loaded_like(sol: SegmentSolution):
     return [_ChordView(s.alpha_rad, np.array([[0, 0]] * 3 + [list(s.tip_position_sps_m[:2])], float))
             for s in sol.subsegments]
+
+
+def unloaded_tip_base_m(sol: SegmentSolution) -> np.ndarray:
+    """G_p^(1) of an unloaded segment in the proximal SPS^(n) (2,), m: what
+    :attr:`LoadedSegment.tip_position_base_m` is for a loaded one."""
+    return _tip(_as_loaded_like(sol))

@@ -242,7 +242,7 @@ class LoadedTruth:
         p0, R0 = pose_sps(s0)
         start = self._prev if self._prev is not None else s0
         if isinstance(start, LoadedSubsegment) and (
-                np.abs(start.length_m[:3] - L).max() > _L._WARM_LENGTH_M
+                np.abs(start.length_m[:3] - L).max() > _L.WARM_LENGTH_M
                 or abs(_L.wrap_angle_rad(s0.delta_rad - self._prev_delta0)) > _PLANE_JUMP_RAD):
             start = s0  # far from the previous state (a jump after a stall, a near-straight plane turning)
         p, R, delta = p0, R0, s0.delta_rad
