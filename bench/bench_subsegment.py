@@ -26,8 +26,9 @@ from scipy.optimize import minimize
 from timing import median_ms
 
 from cbr import mode1, mode2
+from cbr.model._constraints import scales
 from cbr.model.params import SubsegmentGeometry
-from cbr.model.subsegment import _objective, _scales, circular_guess, reduced_constraints, solve_subsegment
+from cbr.model.subsegment import _objective, circular_guess, reduced_constraints, solve_subsegment
 
 DEG = math.pi / 180.0
 
@@ -35,7 +36,7 @@ DEG = math.pi / 180.0
 
 
 def slsqp(alpha, delta, geom, res, analytic: bool):
-    sF, sM = _scales(geom)
+    sF, sM = scales(geom)
     xs = np.array([sF] * 4 + [sM] * 4)
     y0 = circular_guess(alpha, delta, geom, res) / xs
     gs = max(1.0, float(np.abs(res.W).max()) * (sF + 5.0) ** 2)

@@ -63,6 +63,10 @@ Singularities: ``manipulability`` is the smallest singular value
 (``near_singular = True``): motion along the singular direction slows down
 (its gain ``sigma/(sigma^2 + lambda^2)`` stays bounded by ``1/(2 lambda)``) and
 never jumps; the velocity limits bound every step in any case.
+
+:class:`DifferentialIK` is one concept (a step, its fast path, the constrained
+step and the iteration over steps share the limits and the weights it sets
+up), so it stays whole here; the generic QP is in :mod:`cbr.kinematics._qp`.
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dsyev as _dsyev
 
 from cbr.errors import CbrError, ParameterError
+from cbr.kinematics._qp import QP_MAX_ITERATIONS, QP_TOLERANCE, active_set_qp
 from cbr.kinematics.wholebody import WholeBodyRobot
 
 __all__ = [
@@ -93,10 +98,6 @@ __all__ = [
 
 #: Limits are enforced this far inside (m for strokes, rad for bending), so rounding never crosses them.
 LIMIT_MARGIN = 1e-12
-#: Most working-set changes of the active-set QP in one step.
-QP_MAX_ITERATIONS = 50
-#: Step-length / multiplier tolerance of the active-set QP (scaled variables).
-QP_TOLERANCE = 1e-14
 #: :meth:`DifferentialIK.solve` stops (not converged) when a step moves every coordinate less than this (m or rad).
 STALL_STEP = 1e-14
 #: :meth:`DifferentialIK.solve` stops (not converged) when its line search shortens a step below this fraction.
@@ -164,7 +165,8 @@ def _positive(name: str, v, unit: str) -> float:
 
 
 class DifferentialIK:
-    """Damped-least-squares / QP differential IK of a :class:`cbr.kinematics.wholebody.WholeBodyRobot` (module docstring)."""
+    """Damped-least-squares / QP differential IK of a :class:`cbr.kinematics.wholebody.WholeBodyRobot`
+    (module docstring)."""
 
     def __init__(self, robot: WholeBodyRobot, *, position_weight: float = 1.0, orientation_weight: float = 0.1,
                  base_weight: float = 1.0, continuum_weight: float = 1.0, damping: float = 1e-3,
@@ -193,7 +195,8 @@ class DifferentialIK:
         else:
             vb = np.broadcast_to(np.asarray(max_joint_velocity, dtype=float), (nvb,)).copy()
             if not np.all((vb > 0) & np.isfinite(vb)):
-                raise ParameterError("max_joint_velocity", max_joint_velocity, f"{nvb} finite velocities > 0 (m/s or rad/s)")
+                raise ParameterError("max_joint_velocity", max_joint_velocity,
+                                     f"{nvb} finite velocities > 0 (m/s or rad/s)")
         self.max_joint_velocity = vb
         # bending components: the box is tightened by (rate dt)^2 / theta_max, the most the projection onto the
         # bending disk can move a component (see step), so that the projected step still respects the rate
@@ -210,7 +213,7 @@ class DifferentialIK:
         self._bounded = self._qidx >= 0
         self._bounded_q = self._qidx[self._bounded]
         cont = robot.continuum
-        self._circular = cont._all_circular
+        self._circular = cont.all_circular
         self._C = cont.coupling_matrix() if self._circular else None
         lim = cont.limits
         self._pull = np.repeat([l.pull_stroke_m for l in lim], 3)
@@ -274,50 +277,6 @@ class DifferentialIK:
         ok_b = bool(np.all(th <= self._theta_max))
         return ok_q and ok_b, ok_q, ok_b
 
-    # ------------------------------------------------------------------ QP
-
-    @staticmethod
-    def _active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, list[int]]:
-        """min 1/2 y'Hy + g'y s.t. A y <= c (H > 0, c >= 0 so y = 0 is feasible). Returns (y, working set)."""
-        n = H.shape[0]
-        y = np.zeros(n)
-        W: list[int] = []
-        for _ in range(QP_MAX_ITERATIONS):
-            k = len(W)
-            if k:
-                Aw = A[W]
-                KKT = np.zeros((n + k, n + k))
-                KKT[:n, :n] = H
-                KKT[:n, n:] = Aw.T
-                KKT[n:, :n] = Aw
-                rhs = np.concatenate([-g, c[W]])
-                try:
-                    sol = np.linalg.solve(KKT, rhs)
-                except np.linalg.LinAlgError:
-                    sol = np.linalg.lstsq(KKT, rhs, rcond=None)[0]
-                y_eq, mu = sol[:n], sol[n:]
-            else:
-                y_eq, mu = np.linalg.solve(H, -g), np.empty(0)
-            p = y_eq - y
-            if np.max(np.abs(p), initial=0.0) <= QP_TOLERANCE * (1.0 + np.max(np.abs(y), initial=0.0)):
-                if k == 0 or mu.min() >= -QP_TOLERANCE:
-                    return y, W
-                W.pop(int(np.argmin(mu)))
-                continue
-            Ap = A @ p
-            slack = c - A @ y
-            alpha, block = 1.0, -1
-            for i in np.nonzero(Ap > QP_TOLERANCE)[0]:
-                if i in W:
-                    continue
-                t = max(slack[i], 0.0) / Ap[i]
-                if t < alpha:
-                    alpha, block = t, int(i)
-            y = y + alpha * p
-            if block >= 0:
-                W.append(block)
-        return y, W  # feasible (every iterate is), possibly not optimal after QP_MAX_ITERATIONS
-
     # ------------------------------------------------------------------ step
 
     def step(self, q_base: np.ndarray, b: np.ndarray, target_pose_world: np.ndarray | None = None,
@@ -335,7 +294,8 @@ class DifferentialIK:
         q = np.asarray(q_base, dtype=float)
         bf = np.asarray(b, dtype=float).reshape(-1)
         if q.shape != (robot.nq_base,) or bf.shape != (2 * self.n_segments,):
-            raise ParameterError("configuration", (q_base, b), f"q_base ({robot.nq_base},) and b ({self.n_segments}, 2)")
+            raise ParameterError("configuration", (q_base, b),
+                                 f"q_base ({robot.nq_base},) and b ({self.n_segments}, 2)")
         if self._fast_ok and self.fast_path and target_twist_world is None and step_scale == 1.0:
             out = self._step_fast(q, bf, target_pose_world)
             if out is not None:
@@ -481,7 +441,8 @@ class DifferentialIK:
         q = np.asarray(q_base, dtype=float)
         bl = np.asarray(b, dtype=float).reshape(-1).tolist()
         if q.shape != (self.robot.nq_base,) or len(bl) != 2 * self.n_segments:
-            raise ParameterError("configuration", (q_base, b), f"q_base ({self.robot.nq_base},) and b ({self.n_segments}, 2)")
+            raise ParameterError("configuration", (q_base, b),
+                                 f"q_base ({self.robot.nq_base},) and b ({self.n_segments}, 2)")
         kin = self.robot.tip_pose_and_jacobian_lists(q, [(bl[2 * k], bl[2 * k + 1]) for k in range(self.n_segments)])
         self._prefetched = (q.tolist(), bl, kin)
 
@@ -512,7 +473,8 @@ class DifferentialIK:
         if pre is not None and pre[0] == ql and pre[1] == bl:
             p, R, J = pre[2]
         else:
-            p, R, J = self.robot.tip_pose_and_jacobian_lists(q, [(bl[2 * k], bl[2 * k + 1]) for k in range(self.n_segments)])
+            p, R, J = self.robot.tip_pose_and_jacobian_lists(
+                q, [(bl[2 * k], bl[2 * k + 1]) for k in range(self.n_segments)])
         (d00, d01, d02, tx), (d10, d11, d12, ty), (d20, d21, d22, tz), _ = Td.tolist()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
         E = np.array((  # R_target R_tip^T
@@ -565,7 +527,7 @@ class DifferentialIK:
             Gy[:, nvb:] = np.array(rows) * winv[nvb:]
             A_parts.append(Gy)
             c_parts.append(np.array(rhs))
-        y, wset = self._active_set(H, g, np.vstack(A_parts), np.concatenate(c_parts))
+        y, wset = active_set_qp(H, g, np.vstack(A_parts), np.concatenate(c_parts))
         d = y * winv
         np.clip(d, lo, hi, out=d)  # rounding only
         lim_joint = lim_act = lim_bend = lim_vel = False
@@ -584,7 +546,8 @@ class DifferentialIK:
 
     # ------------------------------------------------------------------ solve
 
-    def pose_error(self, q_base: np.ndarray, b: np.ndarray, target_pose_world: np.ndarray) -> tuple[float, float, float]:
+    def pose_error(self, q_base: np.ndarray, b: np.ndarray,
+                   target_pose_world: np.ndarray) -> tuple[float, float, float]:
         """(position error m, orientation error rad, weighted error m) of a configuration."""
         T = self.robot.transform_world_from_tip(q_base, b)
         Td = np.asarray(target_pose_world, dtype=float)

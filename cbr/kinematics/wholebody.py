@@ -70,7 +70,8 @@ class WholeBodyKinematics:
 
 
 class WholeBodyRobot:
-    """A :class:`cbr.kinematics.base.RigidBase` carrying a :class:`cbr.model.multisegment.MultiSegmentRobot` (module docstring)."""
+    """A :class:`cbr.kinematics.base.RigidBase` carrying a :class:`cbr.model.multisegment.MultiSegmentRobot`
+    (module docstring)."""
 
     def __init__(self, base: RigidBase, continuum: MultiSegmentRobot):
         if not isinstance(base, RigidBase):
@@ -89,7 +90,7 @@ class WholeBodyRobot:
         self._mount_identity = bool(np.array_equal(M, np.eye(4)))
         self._R_attach_bds = M[:3, :3].copy()
         self._p_attach_bds = M[:3, 3].copy()
-        self._fast = continuum._all_circular
+        self._fast = continuum.all_circular
         # preallocated outputs of tip_pose_and_jacobian
         self._pose = np.eye(4)
         self._jac = np.zeros((6, self.nv))
@@ -133,7 +134,8 @@ class WholeBodyRobot:
         try:
             a = np.asarray(b, dtype=float).reshape(self.n_segments, 2)
         except (TypeError, ValueError):
-            raise ParameterError("b", b, f"{self.n_segments} bending vectors (theta_x, theta_y) rad, shape ({self.n_segments}, 2)") from None
+            K = self.n_segments
+            raise ParameterError("b", b, f"{K} bending vectors (theta_x, theta_y) rad, shape ({K}, 2)") from None
         if not np.all(np.isfinite(a)):
             raise ParameterError("b", b, "finite angles in rad")
         return a

@@ -84,7 +84,8 @@ class LimitViolation:
         if self.what == "bending":
             return (f"segment {self.segment}: bending {math.degrees(self.value):.4g} deg exceeds "
                     f"{math.degrees(self.limit):.4g} deg")
-        return f"segment {self.segment}: {self.what} = {self.value * 1e3:.4g} mm outside the stroke limit {self.limit * 1e3:.4g} mm"
+        return (f"segment {self.segment}: {self.what} = {self.value * 1e3:.4g} mm outside the stroke limit "
+                f"{self.limit * 1e3:.4g} mm")
 
 
 class LimitError(CbrError, ValueError):
@@ -113,7 +114,8 @@ def _config(config, K: int) -> np.ndarray:
     try:
         b = np.asarray(config, dtype=float).reshape(K, 2)
     except (TypeError, ValueError):
-        raise ParameterError("config", config, f"{K} bending vectors (theta_x, theta_y) in rad, shape ({K}, 2)") from None
+        raise ParameterError("config", config,
+                             f"{K} bending vectors (theta_x, theta_y) in rad, shape ({K}, 2)") from None
     if not np.all(np.isfinite(b)):
         raise ParameterError("config", config, "finite angles in rad")
     return b
@@ -145,6 +147,11 @@ class MultiSegmentRobot:
     @property
     def n_segments(self) -> int:
         return len(self.segments)
+
+    @property
+    def all_circular(self) -> bool:
+        """Every segment is a :class:`cbr.model.segment_models.CircularSegment` (q is then linear in b)."""
+        return self._all_circular
 
     def coupling_matrix(self) -> np.ndarray:
         """(3K, 2K) ``q = C b`` (circular models): rows segment-major (k, i), columns (k, theta_x/theta_y)."""

@@ -31,13 +31,14 @@ from cbr.model.params import Resolution, SubsegmentGeometry, Tube, check_alpha, 
 from cbr.model.subsegment import (
     CONSTRAINT_TOL,
     SubsegmentSolution,
-    _build_solution,
     backbone_angles,
+    build_solution,
     reduced_constraints,
     solve_subsegment,
 )
 
-__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps", "subsegment_backbone_points", "homogeneous", "BackboneTotals", "THETA_0"]
+__all__ = ["SegmentGeometry", "SegmentSolution", "solve_segment", "solve_segment_theta", "rotation_bds_from_sps",
+           "subsegment_backbone_points", "homogeneous", "BackboneTotals", "THETA_0"]
 
 #: Tangent angle of a straight segment (Nomenclature: theta_0 = pi/2).
 THETA_0 = 0.5 * math.pi
@@ -264,7 +265,7 @@ def _solve_next(prev: SubsegmentSolution, geom: SubsegmentGeometry) -> Subsegmen
         r = c[rows]
         resid = float(np.abs(r).max()) if np.all(np.isfinite(r)) else math.inf
         if resid < CONSTRAINT_TOL:
-            return _build_solution(x, alpha, delta, geom, it, resid)
+            return build_solution(x, alpha, delta, geom, it, resid)
         dF_da = F * 0.5 * math.tan(0.5 * alpha)
         A = np.empty((5, 5))
         A[:, :4] = J[rows, 4:]
