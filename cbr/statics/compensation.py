@@ -77,7 +77,7 @@ def radial_gain_table(geometry: SubsegmentGeometry | None = None, max_theta_rad:
     (:meth:`ActuationModel.bend` with kappa = 1); ``gains[0] = 1``.  The robot's symmetry (secondaries at
     0/120/240 deg, the gain even in delta with period 120 deg) lets ``n_delta`` directions in [0, 60) deg
     stand for the whole circle.  The simulated plant builds the same mean from its table
-    (teleop.nodes.plant.ExactInverse.radial_gain_table).  One exact inverse per sample: ~0.5 s for the default.
+    (teleop.nodes.plant_model.ExactInverse.radial_gain_table).  One exact inverse per sample: ~0.5 s for the default.
     """
     g = geometry or SubsegmentGeometry()
     act = ActuationModel(g, 1.0, tol_rad=1e-8)
