@@ -3,7 +3,7 @@
     python bench/bench_recorder.py [--runs 3] [--seconds 10] [--messages 200000] [--skip-session]
 
 * **writer** offline: session-like traffic (1 kHz state and command, 500 Hz master, 60 Hz tracker, 20 Hz
-  status) through :class:`teleop.nodes.recorder.RecordingWriter` into a file, raw messages per second of wall
+  status) through :class:`teleop.recording.RecordingWriter` into a file, raw messages per second of wall
   time, with the derived channels (the default, 100 Hz) and without; mcap's own ``Writer`` for reference.
   Target: >= 100 k messages/s.
 * **control ticks** with and without recording: whole ``teleop session`` runs alternately with and
@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 from replay_helpers import PREFIX, synthetic_stream  # noqa: E402
 
-from teleop.nodes.recorder import RecordingWriter  # noqa: E402
+from teleop.recording import RecordingWriter  # noqa: E402
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session  # noqa: E402
 
 ROBOT = "xu-simaan-7.5mm"

@@ -8,8 +8,9 @@ Nodes (each its own process, ``teleop master|slave|plant|record``; all together 
   :mod:`cbr.kinematics.ik`, optional online compensation of a tip load);
 * :mod:`teleop.nodes.plant`: the simulated robot (exact model by table, rigid base, optional tip load), state at
   1 kHz, tracker at 60 Hz;
-* :mod:`teleop.nodes.recorder`: every topic to MCAP; :mod:`teleop.tools.inspect`, :mod:`teleop.tools.replay`,
-  :mod:`teleop.recording.reader`: what a recording holds, playing it back, repairing a truncated one;
+* :mod:`teleop.nodes.recorder`: every topic to MCAP (the format: :mod:`teleop.recording`);
+  :mod:`teleop.tools.inspect`, :mod:`teleop.tools.replay`, :mod:`teleop.tools.recover`: what a recording
+  holds, playing it back, repairing a truncated one;
 * :mod:`teleop.viz`: the meshcat scene; :mod:`teleop.session`: orchestration and summary.
 
 Messages: :mod:`teleop.messages` and docs/messages.md; transport: :mod:`teleop.transport`.

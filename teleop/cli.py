@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         _emit(json.dumps(info) if a.json else format_inspection(info))
         return 0
     if a.command == "recover":
-        from teleop.recording.reader import format_recovery, recover_recording
+        from teleop.tools.recover import format_recovery, recover_recording
         try:
             r = recover_recording(a.file, a.out)
         except CbrError as exc:

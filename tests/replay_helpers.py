@@ -11,7 +11,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 import teleop.messages as msg
-from teleop.nodes.recorder import RecordingWriter, is_derived_topic
+from teleop.recording import RecordingWriter, is_derived_topic
 from teleop.transport import Node, free_port, key_prefix, loopback_endpoint, make_config, open_session
 
 ROBOT = "xu-simaan-7.5mm"

@@ -81,7 +81,7 @@ def test_bad_command_line_is_one_line_and_exit_2(args):
 def test_summary_and_scan_agree(tmp_path):
     """A complete file is described from its summary and message indexes; the same file without its
     summary section is scanned record by record: the same topics, counts, rates, times and metadata."""
-    from teleop.recording.reader import open_scanner
+    from teleop.recording import open_scanner
 
     fh, sc = open_scanner(SAMPLE)
     try:

@@ -15,9 +15,11 @@ from replay_helpers import PREFIX, ROBOT, cli, one_line_error, raw_messages, wri
 import teleop.messages as msg
 from teleop.clock import StopFlag
 from teleop.errors import ConfigError
-from teleop.nodes.recorder import FLUSH_INTERVAL_S, wait_ready
-from teleop.recording.reader import open_scanner, recover_recording
+from teleop.nodes.recorder import wait_ready
+from teleop.recording import open_scanner
+from teleop.recording.writer import FLUSH_INTERVAL_S
 from teleop.tools.inspect import inspect_recording
+from teleop.tools.recover import recover_recording
 from teleop.tools.replay import ReplayOptions, run_replay
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
 

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from replay_helpers import PREFIX, ROBOT, Subscriber, cli, one_line_error, raw_messages, replay_args, write_synthetic
 
 import teleop.messages as msg
-from teleop.nodes.recorder import BINARY_ENCODING, LAYOUT_SCHEMA_ENCODING, is_derived_topic
+from teleop.recording import BINARY_ENCODING, LAYOUT_SCHEMA_ENCODING, is_derived_topic
 from teleop.tools.inspect import inspect_recording
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "recordings", "sample_circle_xu_simaan.mcap")

@@ -1,47 +1,64 @@
-"""Reading MCAP recordings defensively, and ``teleop recover FILE [-o OUT]``.
+"""Reading MCAP recordings defensively: record by record, or a complete file's summary section.
 
 :class:`RecordScanner` reads a file record by record, in file order, checking every length against
 the bytes that are actually there before reading (a corrupt length never makes it allocate or wait),
-decompressing chunks itself (zstd, lz4 or none, ``MAX_CHUNK_BYTES`` at most, CRC checked when
-present) and stopping at the first record it cannot parse: ``stop_reason`` says why and
-``valid_bytes`` where.  ``teleop inspect``, ``teleop replay`` and ``teleop recover`` read through it,
-so a truncated or corrupt file gives them one clear error (:class:`~teleop.errors.ConfigError`) or a
-report of what could be read, never a traceback or a hang.
+decompressing chunks itself (:class:`teleop.recording.format.ChunkDecompressor`: zstd, lz4 or none,
+``MAX_CHUNK_BYTES`` at most, CRC checked when present) and stopping at the first record it cannot
+parse: ``stop_reason`` says why and ``valid_bytes`` where.  ``teleop inspect``, ``teleop replay``,
+``teleop recover`` and the calibration samples (:mod:`teleop.recording.samples`) read through it, so a
+truncated or corrupt file gives them one clear error (:class:`~teleop.errors.ConfigError`) or a report
+of what could be read, never a traceback or a hang.
 
-:func:`recover_recording` rewrites the readable part of a file (typically one left by a killed
-logger: no summary, a cut last chunk) into a complete MCAP file with a summary section, the same
-schemas, channels, metadata and messages (payloads and times unchanged), plus a ``recovery``
-metadata record, and reports how much was lost: messages recovered, their time span, bytes discarded.
+:func:`read_summary` (with :func:`channel_spans` and :func:`read_metadata`) describes a complete file
+from its summary section and the chunks' message indexes, without decompressing a chunk.
 """
 
 from __future__ import annotations
 
 import io
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Callable, Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, ChunkIndex, Header, Message, Metadata, MetadataIndex, Schema, Statistics
 
 from teleop.errors import ConfigError
+from teleop.recording.format import (
+    FOOTER_BYTES,
+    MAGIC,
+    MAX_CHUNK_BYTES,
+    MESSAGE_HEAD,
+    MESSAGE_INDEX_HEAD,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_METADATA,
+    OP_METADATA_INDEX,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    OPCODES,
+    RECORD_HEAD,
+    ChunkDecompressor,
+    decode_footer,
+)
 
 __all__ = ["MAX_CHUNK_BYTES", "RecordScanner", "Footer", "Summary", "read_footer", "read_summary", "channel_spans",
-           "read_metadata", "open_scanner", "recover_recording",
-           "format_recovery", "default_recovered_path"]
+           "read_metadata", "open_scanner"]
 
-MAGIC = b"\x89MCAP0\r\n"
-#: A chunk claiming more uncompressed bytes than this is treated as corrupt.
-MAX_CHUNK_BYTES = 256 * 1024 * 1024
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_METADATA = 0x07, 0x08, 0x0B, 0x0C
-_OP_METADATA_INDEX, _OP_DATA_END = 0x0D, 0x0F
-_KNOWN_OPS = set(range(0x01, 0x10))
-_MSG = struct.Struct("<HIQQ")
 _PARSE_ERRORS = (McapError, struct.error, ValueError, EOFError, KeyError, IndexError)
+#: Top-level records the scanner parses (the others, e.g. message indexes, are skipped unparsed).
+_PARSED_OUTSIDE_CHUNKS = frozenset((OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_METADATA))
+_NOT_SEEN = object()  # a message's channel id that no channel record declared (yet)
+_NO_TIME = 1 << 64  # above any log time (u64)
+_WINDOW_BYTES = 1 << 20
 
 
 def _stream(body: bytes) -> ReadDataStream:
@@ -59,17 +76,13 @@ class Footer:
 
 def read_footer(fh: BinaryIO, size: int) -> Footer | None:
     """The footer if the file ends with a well-formed one (footer record + magic), else None."""
-    n = 9 + 20 + len(MAGIC)
-    if size < len(MAGIC) + n:
+    if size < len(MAGIC) + FOOTER_BYTES:
         return None
-    fh.seek(size - n)
-    tail = fh.read(n)
-    if len(tail) != n or tail[-8:] != MAGIC or tail[0] != _OP_FOOTER or struct.unpack_from("<Q", tail, 1)[0] != 20:
+    fh.seek(size - FOOTER_BYTES)
+    fields = decode_footer(fh.read(FOOTER_BYTES))
+    if fields is None or fields[0] > size or fields[1] > size:
         return None
-    start, offsets, crc = struct.unpack_from("<QQI", tail, 9)
-    if start > size or offsets > size:
-        return None
-    return Footer(start, offsets, crc)
+    return Footer(*fields)
 
 
 @dataclass
@@ -85,14 +98,14 @@ class Summary:
 
 def _record_at(fh: BinaryIO, size: int, offset: int, op: int) -> bytes | None:
     """The body of the record of opcode ``op`` at ``offset``, or None (wrong opcode, out of the file)."""
-    if not (8 <= offset <= size - 9):
+    if not (len(MAGIC) <= offset <= size - RECORD_HEAD.size):
         return None
     fh.seek(offset)
-    hdr = fh.read(9)
-    if len(hdr) != 9 or hdr[0] != op:
+    hdr = fh.read(RECORD_HEAD.size)
+    if len(hdr) != RECORD_HEAD.size or hdr[0] != op:
         return None
-    length = struct.unpack_from("<Q", hdr, 1)[0]
-    if length > size - offset - 9:
+    length = RECORD_HEAD.unpack(hdr)[1]
+    if length > size - offset - RECORD_HEAD.size:
         return None
     return fh.read(length)
 
@@ -104,13 +117,13 @@ def channel_spans(fh: BinaryIO, size: int, summary: Summary) -> dict[int, tuple[
     try:
         for ci in summary.chunk_indexes:
             for cid, off in ci.message_index_offsets.items():
-                body = _record_at(fh, size, off, _OP_MESSAGE_INDEX)
-                if body is None or len(body) < 6:
+                body = _record_at(fh, size, off, OP_MESSAGE_INDEX)
+                if body is None or len(body) < MESSAGE_INDEX_HEAD.size:
                     return None
-                n = struct.unpack_from("<I", body, 2)[0]
-                if n % 16 or n > len(body) - 6:
+                n = MESSAGE_INDEX_HEAD.unpack_from(body, 0)[1]
+                if n % 16 or n > len(body) - MESSAGE_INDEX_HEAD.size:
                     return None
-                times = struct.unpack_from(f"<{n // 8}Q", body, 6)[0::2]
+                times = struct.unpack_from(f"<{n // 8}Q", body, MESSAGE_INDEX_HEAD.size)[0::2]
                 if times:
                     sp = spans.setdefault(cid, [min(times), max(times)])
                     sp[0], sp[1] = min(sp[0], min(times)), max(sp[1], max(times))
@@ -124,7 +137,7 @@ def read_metadata(fh: BinaryIO, size: int, summary: Summary) -> list[Metadata] |
     out = []
     try:
         for mi in summary.metadata_indexes:
-            body = _record_at(fh, size, mi.offset, _OP_METADATA)
+            body = _record_at(fh, size, mi.offset, OP_METADATA)
             if body is None:
                 return None
             out.append(Metadata.read(_stream(body)))
@@ -140,8 +153,8 @@ def read_summary(fh: BinaryIO, size: int) -> Summary | None:
     summary that does not parse (every record's length is checked against the section first).
     """
     footer = read_footer(fh, size)
-    end = size - (9 + 20 + len(MAGIC))
-    if footer is None or footer.summary_start == 0 or not (8 <= footer.summary_start <= end):
+    end = size - FOOTER_BYTES
+    if footer is None or footer.summary_start == 0 or not (len(MAGIC) <= footer.summary_start <= end):
         return None
     fh.seek(footer.summary_start)
     data = fh.read(end - footer.summary_start)
@@ -149,25 +162,24 @@ def read_summary(fh: BinaryIO, size: int) -> Summary | None:
     pos = 0
     try:
         while pos < len(data):
-            if len(data) - pos < 9:
+            if len(data) - pos < RECORD_HEAD.size:
                 return None
-            op = data[pos]
-            length = struct.unpack_from("<Q", data, pos + 1)[0]
-            if length > len(data) - pos - 9:
+            op, length = RECORD_HEAD.unpack_from(data, pos)
+            if length > len(data) - pos - RECORD_HEAD.size:
                 return None
-            body = data[pos + 9:pos + 9 + length]
-            pos += 9 + length
-            if op == _OP_STATISTICS:
+            body = data[pos + RECORD_HEAD.size:pos + RECORD_HEAD.size + length]
+            pos += RECORD_HEAD.size + length
+            if op == OP_STATISTICS:
                 stats = Statistics.read(_stream(body))
-            elif op == _OP_CHANNEL:
+            elif op == OP_CHANNEL:
                 c = Channel.read(_stream(body))
                 channels[c.id] = c
-            elif op == _OP_SCHEMA:
+            elif op == OP_SCHEMA:
                 sc = Schema.read(_stream(body))
                 schemas[sc.id] = sc
-            elif op == _OP_CHUNK_INDEX:
+            elif op == OP_CHUNK_INDEX:
                 chunks.append(ChunkIndex.read(_stream(body)))
-            elif op == _OP_METADATA_INDEX:
+            elif op == OP_METADATA_INDEX:
                 metas.append(MetadataIndex.read(_stream(body)))
     except _PARSE_ERRORS:
         return None
@@ -177,16 +189,22 @@ def read_summary(fh: BinaryIO, size: int) -> Summary | None:
 class RecordScanner:
     """Records of an MCAP file in file order, each length checked against the file's size first.
 
-    Iterate :meth:`messages` for ``(channel, message)`` pairs (schemas, channels, metadata and the
-    header are collected on the way into ``schemas``, ``channels``, ``metadata``, ``header``).  When
-    the iteration ends, ``complete`` says whether the data section ended with a DataEnd record and
+    Iterate :meth:`messages` for ``(channel, message)`` pairs, or :meth:`collect` the raw fields of
+    the messages of chosen channels only (no per-message objects: several times faster on a file
+    where most messages are not wanted).  Schemas, channels, metadata and the header are
+    collected on the way into ``schemas``, ``channels``, ``metadata``, ``header``; ``start_ns`` and
+    ``end_ns`` are the first and last log time of the messages read (any channel; None before one).
+    When the iteration ends, ``complete`` says whether the data section ended with a DataEnd record and
     the file with a footer and the magic; ``stop_reason`` is None or why the scan stopped early;
     ``valid_bytes`` is the offset up to which every record was whole and readable (for a complete
-    file: the end of the data section).
+    file: the end of the data section).  ``progress(fraction)``, if given, is called as the file is
+    read (at most about every 1 % of it) and with 1.0 when a scan ends.
     """
 
-    def __init__(self, fh: BinaryIO, size: int, name: str = "recording"):
+    def __init__(self, fh: BinaryIO, size: int, name: str = "recording",
+                 progress: Callable[[float], None] | None = None):
         self.fh, self.size, self.name = fh, size, name
+        self.progress = progress
         self.header: Header | None = None
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
@@ -197,146 +215,220 @@ class RecordScanner:
         self.valid_bytes = 0
         self.chunks = 0
         self.bad_channel_refs = 0
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+        self._select: Callable[[Channel], list | None] | None = None  # while collecting: a channel's list
+        self._lists: dict[int, list | None] = {}
 
     def _fail(self, at: int, why: str) -> None:
         self.stop_reason = f"{why} at byte {at}"
 
-    def _inner(self, data: bytes, at: int) -> Iterator[tuple[Channel, Message]]:
-        """Records inside a decompressed chunk; raises ValueError on a malformed one."""
-        pos, n = 0, len(data)
-        out = []
-        while pos < n:
-            if n - pos < 9:
-                raise ValueError("a record header cut short inside a chunk")
-            op = data[pos]
-            length = struct.unpack_from("<Q", data, pos + 1)[0]
-            if length > n - pos - 9:
-                raise ValueError(f"a record of {length} bytes overruns its chunk")
-            body = data[pos + 9:pos + 9 + length]
-            pos += 9 + length
-            rec = self._parse(op, body, inner=True)
-            if isinstance(rec, tuple):
-                out.append(rec)
-        return iter(out)
-
-    def _parse(self, op: int, body: bytes, inner: bool = False):
-        if op == _OP_MESSAGE:
-            if len(body) < 22:
-                raise ValueError("a message record shorter than its 22-byte header")
-            cid, seq, t_log, t_pub = _MSG.unpack_from(body, 0)
-            m = Message(channel_id=cid, log_time=t_log, data=body[22:], publish_time=t_pub, sequence=seq)
-            ch = self.channels.get(m.channel_id)
-            if ch is None:
-                self.bad_channel_refs += 1
-                return None
-            return ch, m
-        if op == _OP_SCHEMA:
+    def _other(self, op: int, body: bytes, top_level: bool) -> None:
+        """A record that is not a message: schemas and channels (anywhere), metadata and the header
+        (outside chunks) are kept; the others are skipped."""
+        if op == OP_SCHEMA:
             s = Schema.read(_stream(body))
             self.schemas[s.id] = s
-        elif op == _OP_CHANNEL:
+        elif op == OP_CHANNEL:
             c = Channel.read(_stream(body))
             self.channels[c.id] = c
-        elif not inner and op == _OP_METADATA:
+            if self._select is not None:
+                self._lists[c.id] = self._select(c)
+        elif top_level and op == OP_METADATA:
             self.metadata.append(Metadata.read(_stream(body)))
-        elif not inner and op == _OP_HEADER:
+        elif top_level and op == OP_HEADER:
             self.header = Header.read(_stream(body))
-        return None
 
-    def _decompress(self, body: bytes) -> bytes:
-        st = _stream(body)
-        st.read8()
-        st.read8()
-        usize = st.read8()
-        crc = st.read4()
-        comp = st.read_prefixed_string()
-        dlen = st.read8()
-        head = st.count
-        if dlen != len(body) - head:
-            raise ValueError(f"chunk data of {dlen} bytes in a record of {len(body) - head}")
-        if usize > MAX_CHUNK_BYTES:
-            raise ValueError(f"chunk claims {usize} uncompressed bytes (at most {MAX_CHUNK_BYTES})")
-        data = body[head:]
-        if comp == "zstd":
-            import zstandard
+    def _times(self, lo: int, hi: int) -> None:
+        if hi >= 0:  # a message was read
+            if self.start_ns is None or lo < self.start_ns:
+                self.start_ns = lo
+            if self.end_ns is None or hi > self.end_ns:
+                self.end_ns = hi
 
-            try:
-                raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(usize, 1))
-            except zstandard.ZstdError as exc:
-                raise ValueError(f"zstd: {exc}") from None
-        elif comp == "lz4":
-            import lz4.frame
+    # The two parsers below walk the records of a decompressed chunk (or of one top-level record) and
+    # raise on a malformed one (struct.error when a record header is cut short, ValueError otherwise).
+    # They are the readers' inner loop (a 60 s session has ~240 k messages): one struct unpack per
+    # record header and per message header, one comparison for both bounds of a message.
 
-            try:
-                raw = lz4.frame.decompress(data)
-            except RuntimeError as exc:
-                raise ValueError(f"lz4: {exc}") from None
-        elif comp == "":
-            raw = data
-        else:
-            raise ValueError(f"unknown chunk compression {comp!r}")
-        if len(raw) != usize:
-            raise ValueError(f"chunk decompressed to {len(raw)} bytes, its record says {usize}")
-        if crc and zlib.crc32(raw) != crc:
-            raise ValueError("chunk CRC mismatch")
-        return raw
+    def _messages_in(self, data: bytes, top_level: bool) -> list[tuple[Channel, Message]]:
+        """``(channel, message)`` of the records in ``data``."""
+        out = []
+        pos, n = 0, len(data)
+        lo, hi = _NO_TIME, -1
+        channels = self.channels
+        unpack_rec, unpack_msg = RECORD_HEAD.unpack_from, MESSAGE_HEAD.unpack_from
+        rh, mh = RECORD_HEAD.size, MESSAGE_HEAD.size
+        while pos < n:
+            op, length = unpack_rec(data, pos)
+            start = pos + rh
+            pos = start + length
+            if op == OP_MESSAGE:
+                if pos > n or length < mh:
+                    raise ValueError(f"a message record of {length} bytes overruns its chunk or is shorter than "
+                                     f"its {mh}-byte header")
+                cid, seq, t_log, t_pub = unpack_msg(data, start)
+                if t_log < lo:
+                    lo = t_log
+                if t_log > hi:
+                    hi = t_log
+                ch = channels.get(cid)
+                if ch is None:
+                    self.bad_channel_refs += 1
+                    continue
+                out.append((ch, Message(channel_id=cid, log_time=t_log, data=data[start + mh:pos],
+                                        publish_time=t_pub, sequence=seq)))
+            elif pos > n:
+                raise ValueError(f"a record of {length} bytes overruns its chunk")
+            else:
+                self._other(op, data[start:pos], top_level)
+        self._times(lo, hi)
+        return out
+
+    def _collect_in(self, data: bytes, top_level: bool) -> None:
+        """Append ``(sequence, log_time, publish_time, data)`` of the chosen channels' messages in ``data``
+        to their tags' lists."""
+        pos, n = 0, len(data)
+        lo, hi = _NO_TIME, -1
+        lists = self._lists
+        unpack_rec, unpack_msg = RECORD_HEAD.unpack_from, MESSAGE_HEAD.unpack_from
+        rh, mh = RECORD_HEAD.size, MESSAGE_HEAD.size
+        while pos < n:
+            op, length = unpack_rec(data, pos)
+            start = pos + rh
+            pos = start + length
+            if op == OP_MESSAGE:
+                if pos > n or length < mh:
+                    raise ValueError(f"a message record of {length} bytes overruns its chunk or is shorter than "
+                                     f"its {mh}-byte header")
+                cid, seq, t_log, t_pub = unpack_msg(data, start)
+                if t_log < lo:
+                    lo = t_log
+                if t_log > hi:
+                    hi = t_log
+                out = lists.get(cid, _NOT_SEEN)
+                if out is None:
+                    continue
+                if out is _NOT_SEEN:
+                    self.bad_channel_refs += 1
+                    continue
+                out.append((seq, t_log, t_pub, data[start + mh:pos]))
+            elif pos > n:
+                raise ValueError(f"a record of {length} bytes overruns its chunk")
+            else:
+                self._other(op, data[start:pos], top_level)
+        self._times(lo, hi)
 
     def messages(self) -> Iterator[tuple[Channel, Message]]:
+        """Every message of a declared channel as ``(channel, message)``, in file order."""
+        for items in self._scan(self._messages_in):
+            yield from items
+
+    def collect(self, select: Callable[[Channel], object]) -> dict[object, list[tuple[int, int, int, bytes]]]:
+        """The messages of the channels that ``select(channel)`` tags (anything but None; called once per
+        channel, when its record is read), by tag: ``[(sequence, log_time, publish_time, data)]`` in file
+        order.  One pass, as :meth:`messages`, without a per-message object (several times faster when
+        most messages are not wanted)."""
+        by_tag: dict[object, list] = {}
+
+        def add(channel: Channel) -> list | None:
+            tag = select(channel)
+            return None if tag is None else by_tag.setdefault(tag, [])
+
+        self._select = add
+        self._lists = {cid: add(c) for cid, c in self.channels.items()}
+        try:
+            for _ in self._scan(self._collect_in):
+                pass
+        finally:
+            self._select = None
+        return by_tag
+
+    def _scan(self, parse: Callable[[bytes, bool], list | None]) -> Iterator[list]:
+        """The items ``parse(records, top_level)`` returns for each chunk's records and each top-level
+        record of the data section (empty ones left out); sets ``complete``, ``stop_reason`` and
+        ``valid_bytes`` (class docstring)."""
         fh, size = self.fh, self.size
+        rh = RECORD_HEAD.size
         fh.seek(0)
-        if fh.read(8) != MAGIC:
+        if fh.read(len(MAGIC)) != MAGIC:
             self._fail(0, "no MCAP magic")
             return
-        pos = self.valid_bytes = 8
+        pos = self.valid_bytes = len(MAGIC)
+        progress = self.progress
+        step = max(1, size // 100)
+        next_progress = step
+        decompress = ChunkDecompressor()
+        # the file is read in windows of _WINDOW_BYTES (a larger record: whole) and the records sliced out
+        win, win_at = b"", pos  # win holds the file's bytes from offset win_at
         while True:
             if size - pos == 0:
                 self._fail(pos, "file ends without a footer (truncated)")
-                return
-            if size - pos < 9:
+                break
+            if size - pos < rh:
                 self._fail(pos, "a record header cut short (truncated)")
-                return
-            hdr = fh.read(9)
-            op = hdr[0]
-            length = struct.unpack_from("<Q", hdr, 1)[0]
-            if op not in _KNOWN_OPS:
+                break
+            o = pos - win_at
+            if o + rh > len(win):
+                fh.seek(pos)
+                win, win_at, o = fh.read(min(_WINDOW_BYTES, size - pos)), pos, 0
+                if len(win) < rh:
+                    self._fail(pos, "short read")
+                    break
+            op, length = RECORD_HEAD.unpack_from(win, o)
+            if op not in OPCODES:
                 self._fail(pos, f"unknown record opcode {op:#04x} (corrupt)")
-                return
-            if length > size - pos - 9:
+                break
+            if length > size - pos - rh:
                 self._fail(pos, f"a record of {length} bytes past the end of the file (truncated)")
-                return
-            body = fh.read(length)
-            if len(body) != length:
-                self._fail(pos, "short read")
-                return
-            rec_start, pos = pos, pos + 9 + length
+                break
+            end = o + rh + length
+            if end > len(win):
+                fh.seek(pos)
+                win, win_at, o = fh.read(max(_WINDOW_BYTES, rh + length)), pos, 0
+                end = rh + length
+                if len(win) < end:
+                    self._fail(pos, "short read")
+                    break
+            rec_start, pos = pos, pos + rh + length
             try:
-                if op == _OP_FOOTER:
-                    if fh.read(8) != MAGIC:
+                if op == OP_FOOTER:
+                    fh.seek(pos)
+                    if fh.read(len(MAGIC)) != MAGIC:
                         self._fail(pos, "footer not followed by the MCAP magic")
-                        return
+                        break
                     self.complete = self.data_end
                     if not self.complete:
                         self._fail(rec_start, "footer without a data end record")
-                    return
+                    break
                 if self.data_end:
                     continue  # the summary section: repeats what the data section held
-                if op == _OP_DATA_END:
+                if op == OP_DATA_END:
                     self.data_end = True
                     self.valid_bytes = pos
                     continue
-                if op == _OP_CHUNK:
-                    items = self._inner(self._decompress(body), rec_start)
+                if op == OP_CHUNK:
+                    items = parse(decompress(memoryview(win)[o + rh:end]), False)
                     self.chunks += 1
+                elif op in _PARSED_OUTSIDE_CHUNKS:
+                    items = parse(win[o:end], True)
                 else:
-                    r = self._parse(op, body)
-                    items = iter((r,)) if isinstance(r, tuple) else iter(())
+                    items = None
             except _PARSE_ERRORS as exc:
                 self._fail(rec_start, f"unreadable record ({exc}) (corrupt)")
-                return
+                break
             self.valid_bytes = pos
-            yield from items
+            if progress is not None and pos >= next_progress:
+                progress(pos / size)
+                next_progress = pos + step
+            if items:
+                yield items
+        if progress is not None:
+            progress(1.0)
 
 
-def open_scanner(path: str | Path) -> tuple[BinaryIO, RecordScanner]:
+def open_scanner(path: str | Path,
+                 progress: Callable[[float], None] | None = None) -> tuple[BinaryIO, RecordScanner]:
     """Open ``path`` for scanning; one :class:`ConfigError` when it cannot be read or is not MCAP at all."""
     p = Path(path)
     try:
@@ -344,103 +436,7 @@ def open_scanner(path: str | Path) -> tuple[BinaryIO, RecordScanner]:
         size = p.stat().st_size
     except OSError as exc:
         raise ConfigError(f"{str(p)!r}: {exc.strerror}") from None
-    if size < 8 or fh.read(8) != MAGIC:
+    if size < len(MAGIC) or fh.read(len(MAGIC)) != MAGIC:
         fh.close()
         raise ConfigError(f"{str(p)!r}: not an MCAP file (no MCAP magic at the start)")
-    return fh, RecordScanner(fh, size, str(p))
-
-
-def default_recovered_path(path: str | Path) -> Path:
-    p = Path(path)
-    return p.with_name(p.stem + ".recovered.mcap")
-
-
-def recover_recording(path: str | Path, out: str | Path | None = None) -> dict:
-    """Rewrite the readable part of ``path`` into ``out`` (default ``<stem>.recovered.mcap``), complete.
-
-    Returns ``{path, out, complete_input, messages, by_topic, first_ns, last_ns, span_s, bytes,
-    valid_bytes, discarded_bytes, stop_reason, chunks}`` (times: the messages' log times, ns).
-    """
-    from mcap.writer import CompressionType, Writer
-
-    src = Path(path)
-    dst = Path(out) if out is not None else default_recovered_path(src)
-    try:
-        same = dst.exists() and dst.resolve() == src.resolve()
-    except OSError:
-        same = False
-    if same:
-        raise ConfigError(f"-o {str(dst)!r}: the output must not be the input file")
-    fh, sc = open_scanner(src)
-    by_topic: dict[str, int] = {}
-    first = last = None
-    n = 0
-    try:
-        try:
-            outfh = dst.open("wb")
-        except OSError as exc:
-            raise ConfigError(f"cannot write {str(dst)!r}: {exc.strerror}") from None
-        with outfh:
-            w = Writer(outfh, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
-            schema_ids: dict[int, int] = {}
-            channel_ids: dict[int, int] = {}
-            started = False
-            n_meta = 0
-            for ch, m in sc.messages():
-                if not started:
-                    h = sc.header
-                    w.start(profile=h.profile if h else "", library=((h.library + "; ") if h else "") + "recovered by cbr-teleop")
-                    started = True
-                    for md in sc.metadata:  # those before the first message stay before it
-                        w.add_metadata(md.name, dict(md.metadata))
-                    n_meta = len(sc.metadata)
-                cid = channel_ids.get(ch.id)
-                if cid is None:
-                    sid = 0
-                    if ch.schema_id:
-                        s = sc.schemas.get(ch.schema_id)
-                        if s is not None:
-                            sid = schema_ids.get(s.id) or w.register_schema(s.name, s.encoding, s.data)
-                            schema_ids[s.id] = sid
-                    cid = channel_ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
-                w.add_message(cid, log_time=m.log_time, data=m.data, publish_time=m.publish_time, sequence=m.sequence)
-                by_topic[ch.topic] = by_topic.get(ch.topic, 0) + 1
-                first = m.log_time if first is None else min(first, m.log_time)
-                last = m.log_time if last is None else max(last, m.log_time)
-                n += 1
-            if not started:
-                h = sc.header
-                w.start(profile=h.profile if h else "", library="recovered by cbr-teleop")
-            discarded = sc.size - sc.valid_bytes if not sc.complete else 0
-            for md in sc.metadata[n_meta:]:
-                w.add_metadata(md.name, dict(md.metadata))
-            w.add_metadata("recovery", {"source": str(src), "messages": str(n), "bytes": str(sc.size),
-                                        "valid_bytes": str(sc.valid_bytes), "discarded_bytes": str(discarded),
-                                        "stop_reason": sc.stop_reason or "", "complete_input": str(sc.complete)})
-            w.finish()
-    finally:
-        fh.close()
-    if n == 0 and not sc.channels:
-        dst.unlink(missing_ok=True)
-        raise ConfigError(f"{str(src)!r}: nothing to recover ({sc.stop_reason or 'no channel'})")
-    return {"path": str(src), "out": str(dst), "complete_input": sc.complete, "messages": n,
-            "by_topic": dict(sorted(by_topic.items())), "first_ns": first, "last_ns": last,
-            "span_s": (last - first) * 1e-9 if n else 0.0, "bytes": sc.size, "valid_bytes": sc.valid_bytes,
-            "discarded_bytes": 0 if sc.complete else sc.size - sc.valid_bytes, "stop_reason": sc.stop_reason,
-            "chunks": sc.chunks}
-
-
-def format_recovery(r: dict) -> str:
-    """One paragraph: what was recovered and what was lost."""
-    if r["complete_input"]:
-        head = f"{r['path']}: complete file (nothing lost); rewritten to {r['out']}"
-    elif r["discarded_bytes"]:
-        head = (f"{r['path']}: {r['stop_reason']}; recovered into {r['out']}; lost: the {r['discarded_bytes']} "
-                f"bytes after byte {r['valid_bytes']} of {r['bytes']} (an unfinished record)")
-    else:
-        head = (f"{r['path']}: {r['stop_reason']}; recovered into {r['out']}; lost: no bytes (the file ends "
-                f"with a whole record; what the writer had not flushed yet was never written)")
-    lines = [head, f"recovered {r['messages']} messages in {r['chunks']} chunks, spanning {r['span_s']:.3f} s"]
-    for t, c in sorted(r["by_topic"].items(), key=lambda kv: (kv[0].startswith("/"), kv[0])):  # raw, then derived
-        lines.append(f"  {t:<40}{c:>10}")
-    return "\n".join(lines)
+    return fh, RecordScanner(fh, size, str(p), progress)

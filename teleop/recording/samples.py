@@ -30,17 +30,18 @@ segments uses the same true bends.
 Rejected and counted (``RecordingSamples.skipped``): payloads that do not decode (by reason),
 tracker samples without a matching state or command (``unmatched``, e.g. lost by the logger).
 
-Reading is a single pass over the file's records parsed here (the ``mcap`` library's per-record
-objects cost ~10 us each; a 60 s trial has ~240 k messages and ~18 k message-index records): chunks
-are decompressed and only the topics used are sliced out; only the states (and commands) matched to a
-tracker sample are decoded.  A truncated file is read as far as it goes.  ``progress(fraction)`` is called as the file is read.
+Reading is a single pass over the file's records (:meth:`teleop.recording.reader.RecordScanner.collect`:
+chunks are decompressed and only the topics used are sliced out, no per-message objects; a 60 s trial
+has ~240 k messages); only the states (and commands) matched to a tracker sample are decoded.  A
+truncated or corrupt file is read as far as it goes.  ``progress(path, fraction)`` is called as the
+file is read.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -51,138 +52,55 @@ import teleop.messages as msg
 from cbr.model.calibration import RecordingSamples, SegmentSamples
 from teleop.errors import ConfigError, DecodeError
 from teleop.geometry import matmul3, matrix_from_quat, transpose3
+from teleop.recording.channels import is_derived_topic
+from teleop.recording.reader import open_scanner
 from teleop.transport import TOPIC_Q_CMD, TOPIC_STATE, TOPIC_TRACKER
 
-__all__ = ["read_calibration_samples", "robot_from_recording",
-           "SOURCES", "DESIRED"]
+__all__ = ["read_calibration_samples", "robot_from_recording", "SOURCES", "DESIRED"]
 
 SOURCES = ("auto", "tracker", "plant_state")
 #: "applied": the actuation the actuators had reached (the state's q_m); "commanded": the slave's q_cmd.
 DESIRED = ("applied", "commanded")
 
-_MAGIC = b"\x89MCAP0\r\n"
-_REC = struct.Struct("<BQ")
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-_MSG = struct.Struct("<HIQQ")
-_CHAN = struct.Struct("<HHI")
-_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 0x02, 0x04, 0x05, 0x06, 0x0C
+
+@dataclass
+class _Topics:
+    """The raw messages of the wanted topics (suffixes after ``cbr/<robot>/``) of one recording."""
+
+    wanted: tuple[str, ...]
+    out: dict[str, list]  # topic -> [(sequence, log time, publish time, payload)] in file order
+    metadata: dict[str, dict]
+    prefixes: set[str]  # the key prefixes of the wanted topics (one per robot)
+    start_ns: int | None  # first and last log time of any message
+    end_ns: int | None
 
 
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "zstd":
-        import zstandard
+def _read_topics(path: Path, wanted: tuple[str, ...], progress: Callable[[float], None] | None) -> _Topics:
+    """One pass over the recording (:meth:`~teleop.recording.reader.RecordScanner.collect`: only the wanted
+    topics' messages are sliced out of the chunks); a truncated or corrupt file is read as far as it goes."""
+    prefixes: set[str] = set()
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
+    def select(channel) -> str | None:
+        topic = channel.topic
+        if is_derived_topic(topic):
+            return None
+        for t in wanted:
+            if topic.endswith("/" + t):
+                prefixes.add(topic[: -len(t) - 1])
+                return t
+        return None
 
-        return lz4.frame.decompress(data)
-    if compression == "":
-        return data
-    raise ConfigError(f"unsupported MCAP chunk compression {compression!r}")
-
-
-class _Scan:
-    """Raw messages of the wanted topics (suffixes after ``cbr/<robot>/``): ``{topic: [(seq, pub, data)]}``."""
-
-    def __init__(self, wanted: tuple[str, ...]):
-        self.wanted = wanted
-        self.channels: dict[int, str | None] = {}
-        self.out: dict[str, list] = {t: [] for t in wanted}
-        self.metadata: dict[str, dict] = {}
-        self.prefixes: set[str] = set()
-        self.start_ns: int | None = None
-        self.end_ns: int | None = None
-
-    def channel(self, cid: int, topic: str) -> None:
-        hit = None
-        for t in self.wanted:
-            if topic.endswith("/" + t) and not topic.startswith("/"):
-                hit = t
-                self.prefixes.add(topic[: -len(t) - 1])
-        self.channels[cid] = hit
-
-    def records(self, buf: bytes) -> None:
-        """Parse the records of an uncompressed chunk: channels and messages."""
-        off, n = 0, len(buf)
-        unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
-        channels, out = self.channels, self.out
-        while off + 9 <= n:
-            op, ln = unpack_rec(buf, off)
-            body = off + 9
-            off = body + ln
-            if op == _OP_MESSAGE:
-                cid, seq, log_t, pub = unpack_msg(buf, body)
-                topic = channels.get(cid)
-                if topic is not None:
-                    out[topic].append((seq, pub, buf[body + 22:off]))
-                if self.start_ns is None or log_t < self.start_ns:
-                    self.start_ns = log_t
-                if self.end_ns is None or log_t > self.end_ns:
-                    self.end_ns = log_t
-            elif op == _OP_CHANNEL:
-                cid, _, tl = _CHAN.unpack_from(buf, body)
-                self.channel(cid, bytes(buf[body + 8:body + 8 + tl]).decode("utf-8", "replace"))
-
-
-def _string(buf, off: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, off)
-    return bytes(buf[off + 4:off + 4 + n]).decode("utf-8", "replace"), off + 4 + n
-
-
-def _scan_file(path: Path, wanted: tuple[str, ...], progress: Callable[[float], None] | None) -> _Scan:
-    """One pass over the file's top-level records (the MCAP format: magic, then opcode u8, length u64,
-    body): chunks are decompressed and sliced, message indexes and the summary skipped unparsed.  A
-    record running past the end (a truncated file) ends the scan with what was read."""
-    sc = _Scan(wanted)
+    fh, sc = open_scanner(path, progress)
     try:
-        buf = path.read_bytes()
+        found = sc.collect(select)
     except OSError as exc:
         raise ConfigError(f"{str(path)!r}: {exc.strerror}") from None
-    if buf[:8] != _MAGIC:
-        raise ConfigError(f"{str(path)!r}: not an MCAP file (no MCAP magic)")
-    off, n = 8, len(buf)
-    step = max(1, n // 100)
-    next_progress = step
-    try:
-        while off + 9 <= n:
-            op, ln = _REC.unpack_from(buf, off)
-            body, end = off + 9, off + 9 + ln
-            if end > n:
-                break  # truncated
-            if op == _OP_CHUNK:
-                # message_start u64, message_end u64, uncompressed_size u64, crc u32, compression, records
-                size = _U64.unpack_from(buf, body + 16)[0]
-                comp, o = _string(buf, body + 28)
-                (rl,) = _U64.unpack_from(buf, o)
-                sc.records(_decompress(comp, buf[o + 8:o + 8 + rl], size))
-            elif op in (_OP_CHANNEL, _OP_MESSAGE):
-                sc.records(buf[off:end])
-            elif op == _OP_METADATA:
-                name, o = _string(buf, body)
-                o += 4  # byte length of the map
-                md = {}
-                while o < end:
-                    k, o = _string(buf, o)
-                    v, o = _string(buf, o)
-                    md[k] = v
-                sc.metadata[name] = md
-            elif op == _OP_FOOTER:
-                break
-            off = end
-            if progress is not None and off >= next_progress:
-                progress(min(1.0, off / n))
-                next_progress = off + step
-    except (struct.error, ValueError, EOFError) as exc:
-        if not sc.channels:
-            raise ConfigError(f"{str(path)!r}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
-        # a corrupt tail: use what was read
+    finally:
+        fh.close()
     if not sc.channels:
-        raise ConfigError(f"{str(path)!r}: not a readable MCAP file (no channel found)")
-    if progress is not None:
-        progress(1.0)
-    return sc
+        raise ConfigError(f"{str(path)!r}: not a readable MCAP file (no channel found; {sc.stop_reason})")
+    out = {t: found.get(t, []) for t in wanted}
+    return _Topics(wanted, out, {m.name: dict(m.metadata) for m in sc.metadata}, prefixes, sc.start_ns, sc.end_ns)
 
 
 def robot_from_recording(metadata: dict, path: str) -> cbr.description.RobotDescription:
@@ -205,7 +123,8 @@ def _skip(skipped: dict, key: str, n: int = 1) -> None:
 
 
 def read_calibration_samples(paths, robot: cbr.description.RobotDescription | None = None, source: str = "auto",
-                             desired: str = "applied", progress: Callable[[str, float], None] | None = None) -> tuple[RecordingSamples, cbr.description.RobotDescription]:
+                             desired: str = "applied", progress: Callable[[str, float], None] | None = None,
+                             ) -> tuple[RecordingSamples, cbr.description.RobotDescription]:
     """Read every recording of ``paths`` (one robot) into per-segment samples (module docstring).
 
     ``robot``: the description giving each segment's pitch radius and angular positions (default: the
@@ -228,9 +147,9 @@ def read_calibration_samples(paths, robot: cbr.description.RobotDescription | No
     n_tracker = 0
     duration = 0.0
     t_offset = 0.0
+    wanted = (TOPIC_TRACKER, TOPIC_STATE) + ((TOPIC_Q_CMD,) if desired == "commanded" else ())
     for path in paths:
-        sc = _scan_file(Path(path), (TOPIC_TRACKER, TOPIC_STATE) + ((TOPIC_Q_CMD,) if desired == "commanded" else ()),
-                        None if progress is None else (lambda f, p=path: progress(p, f)))
+        sc = _read_topics(Path(path), wanted, None if progress is None else (lambda f, p=path: progress(p, f)))
         if len(sc.prefixes) > 1:
             raise ConfigError(f"{path!r}: holds several robots ({', '.join(sorted(sc.prefixes))}); one per recording")
         if robot is None:
@@ -277,19 +196,19 @@ def read_calibration_samples(paths, robot: cbr.description.RobotDescription | No
                             first_meta, duration), robot
 
 
-def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tuple]:
+def _samples(sc: _Topics, robot, src: str, desired: str, skipped: dict) -> list[tuple]:
     """(t_s, desired bends (K,), measured bends (K,), desired directions delta (K,)) per matched tracker sample."""
     K = len(robot.segments)
     circ = robot.build("circular", plant=True)
     xy = [np.asarray(s.secondary_xy_m) for s in circ.segments]
     P = [np.linalg.pinv(np.stack([-x[:, 0], x[:, 1]], axis=1)) for x in xy]  # Eq. 36: b = P q
     states = sc.out[TOPIC_STATE]
-    st_pub = np.fromiter((p for _, p, _ in states), dtype=np.int64, count=len(states))
+    st_pub = np.fromiter((p for _, _, p, _ in states), dtype=np.int64, count=len(states))
     order = np.argsort(st_pub, kind="stable")
     st_pub = st_pub[order]
-    cmd_by_seq = {seq: data for seq, _, data in sc.out.get(TOPIC_Q_CMD, ())}  # MCAP sequence = seq (low 32 bits)
+    cmd_by_seq = {seq: data for seq, _, _, data in sc.out.get(TOPIC_Q_CMD, ())}  # MCAP sequence = seq (low 32 bits)
     rows = []
-    for _, _, data in sc.out[TOPIC_TRACKER]:
+    for _, _, _, data in sc.out[TOPIC_TRACKER]:
         try:
             m = msg.decode_tracker(data)
         except DecodeError as e:
@@ -301,7 +220,7 @@ def _samples(sc: _Scan, robot, src: str, desired: str, skipped: dict) -> list[tu
             _skip(skipped, "unmatched")
             continue
         try:
-            s = msg.decode_state(states[order[i]][2])
+            s = msg.decode_state(states[order[i]][3])
         except DecodeError as e:
             _skip(skipped, f"invalid_state_{e.reason}")
             continue

@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from teleop.errors import ConfigError
-from teleop.nodes.recorder import is_derived_topic
-from teleop.recording.reader import channel_spans, open_scanner, read_metadata, read_summary
+from teleop.recording import is_derived_topic, open_scanner, read_summary
+from teleop.recording.reader import channel_spans, read_metadata
 
 __all__ = ["inspect_recording", "format_inspection"]
 
@@ -87,8 +87,8 @@ def _result(p: Path, size: int, complete: bool, damaged, channels, schemas, span
         first, last, count = span.get(ch.topic, (0, 0, 0))
         dt = (last - first) * 1e-9
         topics[ch.topic] = {"count": count, "rate_hz": (count - 1) / dt if dt > 0 and count > 1 else 0.0,
-                            "message_encoding": ch.message_encoding,
-                            "schema": schema.name if schema else "", "schema_encoding": schema.encoding if schema else "",
+                            "message_encoding": ch.message_encoding, "schema": schema.name if schema else "",
+                            "schema_encoding": schema.encoding if schema else "",
                             "derived": is_derived_topic(ch.topic)}
     raw = {k: v for k, v in topics.items() if not v["derived"]}
     return {

@@ -41,7 +41,7 @@ from typing import Callable, TextIO
 import cbr.robots as robots
 from teleop.clock import Histogram, StopFlag
 from teleop.errors import ConfigError, TeleopError
-from teleop.nodes.recorder import is_derived_topic
+from teleop.recording import is_derived_topic
 from teleop.recording.reader import open_scanner, read_summary
 
 __all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "viz_sink", "viz_process", "recorded_robot_file", "ReplayOptions", "ReplayPlan", "plan_replay", "run_replay",
