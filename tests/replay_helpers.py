@@ -123,5 +123,6 @@ def replay_args(sub: Subscriber, *extra):
 def one_line_error(r: subprocess.CompletedProcess, command: str) -> str:
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
-    assert len(lines) == 1 and lines[0].startswith(f"teleop {command}: error:") and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"teleop {command}: error:"), r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
     return lines[0]

@@ -202,7 +202,8 @@ def test_resimulate_uncalibrated_reports_both_runs(tmp_path):
     assert rec["position_m"] == pytest.approx(sample["tracking_rms"]["position_m"], rel=0.1)
     assert rec["samples"] == pytest.approx(sample["tracking_rms"]["samples"], rel=0.02)
     # the master streams the recording once, then stops (the slave holds: not counted as tracking)
-    assert res["new"]["messages"]["published_by_node"]["master"] <= 1.02 * sample["record"]["messages"]["master/pose"] + 5
+    published = res["new"]["messages"]["published_by_node"]["master"]
+    assert published <= 1.02 * sample["record"]["messages"]["master/pose"] + 5
     assert new["samples"] > 0.5 * rec["samples"] and "following" in res["new"]["slave"]["states"]
     # the uncalibrated controller under-bends (about 2x the error on a quiet machine; a loaded one adds
     # plant-lost holds to both)
@@ -219,7 +220,8 @@ def test_resimulate_uncalibrated_reports_both_runs(tmp_path):
     (["--wait-subscriber", "-3"], "--wait-subscriber -3.0"),
 ])
 def test_bad_replay_options_are_one_line_and_exit_2(extra, words):
-    line = one_line_error(cli("replay", SAMPLE, "--wait-subscriber", "0", "--no-progress", *extra, timeout=60), "replay")
+    line = one_line_error(cli("replay", SAMPLE, "--wait-subscriber", "0", "--no-progress", *extra, timeout=60),
+                          "replay")
     assert words in line, line
 
 

@@ -1,9 +1,11 @@
 """Command line: ``cbr calibrate`` (paper Eq. 38 fitted from recorded trials; Fig. 12).
 
 Registered by :func:`cbr.cli.build_parser` through :func:`add_calibrate_command`.  This is the
-application layer: it imports :mod:`teleop` (the recordings' reader,
-:mod:`teleop.recording.samples`) lazily, inside the command, so that ``cbr`` and :mod:`cbr.model.calibration`
-(the fit, numpy/scipy only) never depend on the telemanipulation package.
+application layer: it reads recordings through the ``cbr.calibration_readers`` entry points
+(:func:`recording_reader`; the pipeline registers :mod:`teleop.recording.samples`), so that ``cbr`` and
+:mod:`cbr.model.calibration` (the fit, numpy/scipy only) never depend on the telemanipulation package.
+While a recording is read, a progress bar (tqdm) is drawn on stderr when it is a terminal, unless
+``--no-progress``.
 
 Degrees at this edge (``--min-bend-deg``, ``theta_lc_deg`` in the JSON), SI inside.  Bad input (a
 missing or unreadable file, no tracker data, too few or degenerate samples, a segment that does not
@@ -17,7 +19,8 @@ without ``kappa`` in ``[segments.plant]`` gets one with the old (effective) valu
 session with the new file runs against the same plant.  The template is ``--robot`` or else the
 description stored in the first recording; a base URDF path is rewritten relative to the new file.
 ``FILE`` must not exist, unless ``--in-place``, which rewrites ``FILE`` itself (then the template).
-The new text is validated (:func:`cbr.description.parse_robot`) before it is written (atomically).
+The description is edited with tomlkit (:func:`rewrite_calibration`: comments and layout kept); the
+new text is validated (:func:`cbr.description.parse_robot`) before it is written (atomically).
 """
 
 from __future__ import annotations
@@ -25,15 +28,21 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import sys
 import tomllib
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+from tqdm import tqdm
+
 import cbr.robots as robots
+from cbr.cli import attempt
+from cbr.description import RobotFileError, load_description, parse_robot
 from cbr.errors import ParameterError
+from cbr.model.calibration import CalibrationDataError, fit_calibration
+from cbr.model.circular import THETA_0
 
 #: Entry-point group of the recording readers ``cbr calibrate`` uses (see :func:`recording_reader`).
 READER_GROUP = "cbr.calibration_readers"
@@ -68,27 +77,32 @@ def add_calibrate_command(sub) -> None:
 
 
 class _Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+    """Reading progress, one bar per recording on stderr (tqdm), drawn only when stderr is a terminal
+    (``enabled`` False: never); cleared when done."""
 
     def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
-        self.last = -1
+        self.disable = None if enabled else True  # tqdm: None turns the bar off when stderr is not a terminal
+        self._bar: tqdm | None = None
+        self._path: str | None = None
 
     def __call__(self, path: str, fraction: float) -> None:
-        if not self.enabled:
+        if self.disable:
             return
-        pct = int(100 * fraction)
-        if pct == self.last:
-            return
-        self.last = pct
-        n = pct * 30 // 100
-        sys.stderr.write(f"\rreading {Path(path).name} [{'#' * n}{'.' * (30 - n)}] {pct:3d}%")
-        sys.stderr.flush()
+        if path != self._path:
+            self.close()
+            self._path = path
+            self._bar = tqdm(total=Path(path).stat().st_size, desc=f"reading {Path(path).name}", unit="B",
+                             unit_scale=True, leave=False, file=sys.stderr, disable=self.disable)
+        bar = self._bar
+        n = int(fraction * bar.total)
+        if n > bar.n:
+            bar.update(n - bar.n)
 
     def close(self) -> None:
-        if self.enabled and self.last >= 0:
-            sys.stderr.write("\r" + " " * 70 + "\r")
-            sys.stderr.flush()
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        self._path = None
 
 
 def _deg(x: float) -> float:
@@ -134,14 +148,17 @@ def _text(rep: dict) -> str:
             f"{s['direction_sectors']} sectors" + (f", robust {s['robust']} ({s['downweighted']} down-weighted)"
                                                                  if s["robust"] else ""),
             f"  kappa        = {s['kappa']:.5f}  [{s['kappa_ci'][0]:.5f}, {s['kappa_ci'][1]:.5f}] ({c} %)",
-            f"  theta_Lc     = {s['theta_lc_deg']:.3f} deg  [{s['theta_lc_ci_deg'][0]:.3f}, {s['theta_lc_ci_deg'][1]:.3f}]"
-            "  (constrained: (kappa - 1) * 90 deg)",
-            f"  residual     = {s['residual_rms_deg']:.3f} deg RMS, {s['residual_max_abs_deg']:.3f} deg max (measured bend)",
+            f"  theta_Lc     = {s['theta_lc_deg']:.3f} deg  [{s['theta_lc_ci_deg'][0]:.3f}, "
+            f"{s['theta_lc_ci_deg'][1]:.3f}]  (constrained: (kappa - 1) * 90 deg)",
+            f"  residual     = {s['residual_rms_deg']:.3f} deg RMS, {s['residual_max_abs_deg']:.3f} deg max "
+            "(measured bend)",
         ]
         fr = s["free"]
         if fr is not None:
-            lines.append(f"  free Eq. 38  : kappa = {fr['kappa']:.5f} [{fr['kappa_ci'][0]:.5f}, {fr['kappa_ci'][1]:.5f}], "
-                         f"theta_Lc = {fr['theta_lc_deg']:.3f} deg [{fr['theta_lc_ci_deg'][0]:.3f}, {fr['theta_lc_ci_deg'][1]:.3f}], "
+            lines.append(f"  free Eq. 38  : kappa = {fr['kappa']:.5f} [{fr['kappa_ci'][0]:.5f}, "
+                         f"{fr['kappa_ci'][1]:.5f}], "
+                         f"theta_Lc = {fr['theta_lc_deg']:.3f} deg [{fr['theta_lc_ci_deg'][0]:.3f}, "
+                         f"{fr['theta_lc_ci_deg'][1]:.3f}], "
                          f"o = {fr['offset_deg']:.3f} deg [{fr['offset_ci_deg'][0]:.3f}, {fr['offset_ci_deg'][1]:.3f}]")
         else:
             lines.append(f"  free Eq. 38  : skipped ({s['free_skipped']})")
@@ -152,13 +169,12 @@ def _text(rep: dict) -> str:
 
 
 def _plot(path: str, fits: list[tuple[int, str, object]]) -> None:
+    # here, not at the top: matplotlib.pyplot takes 0.7-3 s to import (python -X importtime), and every
+    # `cbr` command imports this module; only --plot needs it
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from cbr.model.circular import THETA_0
 
     fig, axes = plt.subplots(1, len(fits), figsize=(6.0 * len(fits), 5.2), squeeze=False)
     for ax, (k, name, f) in zip(axes[0], fits):
@@ -176,7 +192,8 @@ def _plot(path: str, fits: list[tuple[int, str, object]]) -> None:
         if f.free is not None:
             yf = np.degrees(THETA_0 - (xs + f.free.offset_rad) / f.free.kappa)
             ax.plot(xl, yf, "--", color="tab:green", lw=1.0,
-                    label=f"free fit: kappa = {f.free.kappa:.4f}, theta_Lc = {math.degrees(f.free.theta_lc_rad):.2f} deg")
+                    label=f"free fit: kappa = {f.free.kappa:.4f}, "
+                          f"theta_Lc = {math.degrees(f.free.theta_lc_rad):.2f} deg")
         ax.plot(xl, xl, ":", color="k", lw=1.0, label="Eq. 36 (actual = desired)")
         ax.set_xlabel("desired theta_L (Eq. 36 input), deg")
         ax.set_ylabel("actual theta_L (measured), deg")
@@ -188,69 +205,54 @@ def _plot(path: str, fits: list[tuple[int, str, object]]) -> None:
     plt.close(fig)
 
 
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\s]+?)\s*(\]\]?)\s*(#.*)?$")
-_KEY = re.compile(r"^(\s*)(kappa|theta_lc_deg|urdf)(\s*=\s*)([^#\n]*?)(\s*(#.*)?)$")
-
-
 def rewrite_calibration(text: str, fitted: dict[int, tuple[float, float]], plant: dict[int, tuple[float, float]],
                         note: str, urdf_path: str | None = None) -> str:
     """The TOML ``text`` with ``[segments.calibration]`` of segment k set to ``fitted[k] = (kappa,
-    theta_lc_deg)``; a segment k whose ``[segments.plant]`` has no ``kappa`` gets ``plant[k]`` there
-    (a new table after its calibration table when it has none); ``urdf_path`` replaces ``[base].urdf``.
+    theta_lc_deg)`` (6 and 4 decimals, commented with ``note``); a segment k whose ``[segments.plant]``
+    has no ``kappa`` gets ``plant[k]`` there (a new table when it has none); ``urdf_path`` replaces
+    ``[base].urdf`` (its comment kept).
 
-    Line-based (comments and layout kept); the caller validates the result.
+    Edited with tomlkit, which keeps everything else as it was: comments, layout, key order, number
+    formats (a robot description is a document people write and comment, not only data).  Raises
+    ValueError when ``text`` has no ``segments[k]`` of a fitted k; the caller validates the result.
     """
-    lines = text.splitlines()
-    out: list[str] = []
-    seg = -1
-    table = ""
-    has_plant_kappa: dict[int, bool] = {}
-    plant_table_at: dict[int, int] = {}  # index in out of a segment's [segments.plant] header
-    cal_end: dict[int, int] = {}  # index in out after the last line of a segment's calibration table
-    for line in lines:
-        h = _HEADER.match(line)
-        if h and not line.lstrip().startswith("#"):
-            table = h.group(2).replace(" ", "")
-            if h.group(1) == "[[" and table == "segments":
-                seg += 1
-            if table == "segments.plant":
-                plant_table_at[seg] = len(out)
-                has_plant_kappa.setdefault(seg, False)
-            out.append(line)
-            continue
-        m = _KEY.match(line)
-        if m and table == "segments.calibration" and seg in fitted and m.group(2) in ("kappa", "theta_lc_deg"):
-            k_val, t_val = fitted[seg]
-            v = f"{k_val:.6f}" if m.group(2) == "kappa" else f"{t_val:.4f}"
-            line = f"{m.group(1)}{m.group(2)}{m.group(3)}{v}  # {note}"
-        elif m and table == "segments.plant" and m.group(2) == "kappa":
-            has_plant_kappa[seg] = True
-        elif m and table == "base" and m.group(2) == "urdf" and urdf_path is not None:
-            line = f"{m.group(1)}urdf{m.group(3)}{json.dumps(urdf_path)}{m.group(5)}"
-        out.append(line)
-        if table == "segments.calibration" and line.strip() and not line.lstrip().startswith("#"):
-            cal_end[seg] = len(out)
-    # plant truth kept: insert from the end so that earlier indices stay valid
-    inserts = []
-    for k in fitted:
-        if has_plant_kappa.get(k):
-            continue
-        pk, pt = plant[k]
-        body = [f"kappa = {pk!r}", f"theta_lc_deg = {pt!r}"]
-        if k in plant_table_at:
-            inserts.append((plant_table_at[k] + 1, body))
-        elif k in cal_end:
-            inserts.append((cal_end[k], ["", "[segments.plant]  # the simulated plant's true calibration, kept "
-                                             "(it defaulted to the calibration before the fit)"] + body))
-    for at, body in sorted(inserts, reverse=True):
-        out[at:at] = body
-    return "\n".join(out) + "\n"
+    # here, not at the top: tomlkit takes ~25 ms to import (python -X importtime), and every `cbr` command
+    # imports this module; only --write needs it
+    import tomlkit
+
+    def fitted_value(digits: str):
+        item = tomlkit.value(digits)  # written as given (the digits kept), commented with the note
+        item.comment(note)
+        item.trivia.comment_ws = "  "
+        return item
+
+    doc = tomlkit.parse(text)
+    segments = doc.get("segments", [])
+    for k, (kappa, theta_lc_deg) in sorted(fitted.items()):
+        if not 0 <= k < len(segments):
+            raise ValueError(f"the description has no segments[{k}] to write the fit into")
+        seg = segments[k]
+        if "calibration" not in seg:
+            seg["calibration"] = tomlkit.table()
+        seg["calibration"]["kappa"] = fitted_value(f"{kappa:.6f}")
+        seg["calibration"]["theta_lc_deg"] = fitted_value(f"{theta_lc_deg:.4f}")
+        if "kappa" not in seg.get("plant", {}):
+            if "plant" not in seg:
+                table = tomlkit.table()
+                table.comment("the simulated plant's true calibration, kept (it defaulted to the calibration "
+                              "before the fit)")
+                table.trivia.comment_ws = "  "
+                seg["plant"] = table
+            seg["plant"]["kappa"], seg["plant"]["theta_lc_deg"] = plant[k]
+    base = doc.get("base")
+    if urdf_path is not None and base is not None and "urdf" in base:
+        item = tomlkit.item(urdf_path)
+        item.trivia.comment_ws, item.trivia.comment = base["urdf"].trivia.comment_ws, base["urdf"].trivia.comment
+        base["urdf"] = item
+    return tomlkit.dumps(doc)
 
 
 def _write_description(args, desc, rec, fits: dict[int, object], note: str) -> str:
-    from cbr.description import RobotFileError, parse_robot
-    from cbr.errors import ParameterError
-
     out = Path(args.write)
     if args.in_place:
         if not out.is_file():
@@ -288,7 +290,7 @@ def _write_description(args, desc, rec, fits: dict[int, object], note: str) -> s
     text = rewrite_calibration(template, fitted, plant, note, urdf)
     try:
         parse_robot(tomllib.loads(text), str(out))
-    except (RobotFileError, tomllib.TOMLDecodeError) as exc:
+    except (RobotFileError, tomllib.TOMLDecodeError, ValueError) as exc:
         raise ParameterError("--write", str(out), f"a valid robot description after the rewrite ({exc}); "
                              "pass the description with --robot FILE") from None
     tmp = out.with_name(out.name + ".tmp")
@@ -319,15 +321,9 @@ def recording_reader(paths) -> Callable:
 
 
 def _cmd_calibrate(args) -> int:
-    from cbr.cli import attempt
-
     progress = _Progress(not args.no_progress)
 
     def work():
-        from cbr.description import load_description
-        from cbr.errors import ParameterError
-        from cbr.model.calibration import CalibrationDataError, fit_calibration
-
         if not (0.0 < args.confidence < 1.0):
             raise ParameterError("--confidence", args.confidence, "0 < confidence < 1")
         if not (math.isfinite(args.min_bend_deg) and 0.0 <= args.min_bend_deg < 90.0):
