@@ -358,6 +358,24 @@ def test_rewrite_keeps_layout_and_adds_the_plant_table():
     assert [ln for ln in text.splitlines() if ln.startswith("#")] == [ln for ln in new.splitlines() if ln.startswith("#")]
 
 
+def test_rewrite_keeps_inline_comments_and_completes_the_tables():
+    """Comments inside tables and after values stay; a segment without a calibration table gets one, a plant
+    table without kappa gets it (and its theta_lc_deg once)."""
+    text = ('# top\nname = "x"\n[base]\nurdf = "a.urdf"   # the stage\n[[segments]]\nname = "p"\n'
+            '[segments.calibration]  # measured\n# factory values\nkappa = 1.0  # old\ntheta_lc_deg = 0.0\n'
+            '[segments.limits]\nmax_bending_deg = 90.0\n[[segments]]\nname = "d"\n[segments.plant]\n'
+            'theta_lc_deg = 3.0\n')
+    new = rewrite_calibration(text, {0: (1.1, 9.0), 1: (1.2, 18.0)}, {0: (1.0, 0.0), 1: (1.05, 3.0)}, "fitted",
+                              "b/c.urdf")
+    for kept in ("# top", "# the stage", "[segments.calibration]  # measured", "# factory values"):
+        assert kept in new, kept
+    assert 'urdf = "b/c.urdf"   # the stage' in new and "kappa = 1.100000  # fitted" in new
+    d = tomllib.loads(new)
+    assert d["segments"][0]["plant"] == {"kappa": 1.0, "theta_lc_deg": 0.0}
+    assert d["segments"][1]["calibration"] == {"kappa": 1.2, "theta_lc_deg": 18.0}
+    assert d["segments"][1]["plant"] == {"kappa": 1.05, "theta_lc_deg": 3.0}
+
+
 def test_sweep_preset_spans_the_bend_range_in_every_direction():
     """teleop master --master sweep: the circle's directions with the bend swept 0 .. amplitude."""
     from teleop.nodes.master import CIRCLE_AMPLITUDE_RAD, ScriptedDevice
