@@ -177,7 +177,8 @@ def _write_recording(path, duration_s=10.0, kappa=KAPPA, seed=0, robot=ROBOT, tr
     K = len(desc.segments)
     from dataclasses import replace
     # the commands of an uncalibrated controller (Eq. 36, kappa = 1, pass-through included)
-    circ = replace(desc, segments=tuple(replace(s, calibration=cbr.Calibration()) for s in desc.segments)).build("circular")
+    uncalibrated = tuple(replace(s, calibration=cbr.Calibration()) for s in desc.segments)
+    circ = replace(desc, segments=uncalibrated).build("circular")
     prefix = "cbr/" + desc.name
     rng = np.random.default_rng(seed)
     with open(path, "wb") as fh:
@@ -267,7 +268,8 @@ def test_truncated_recording_is_read_as_far_as_it_goes(recording, tmp_path):
     cut.write_bytes(data[: len(data) // 2])
     rec, _ = read_calibration_samples([cut])
     full, _ = read_calibration_samples([recording])
-    assert 0.3 * full.segments[0].desired_rad.size < rec.segments[0].desired_rad.size < full.segments[0].desired_rad.size
+    n_full = full.segments[0].desired_rad.size
+    assert 0.3 * n_full < rec.segments[0].desired_rad.size < n_full
 
 
 # ------------------------------------------------------------------ the command
@@ -355,7 +357,10 @@ def test_rewrite_keeps_layout_and_adds_the_plant_table():
     assert d.segments[1].calibration.kappa == 1.2
     assert d.segments[0].calibration == old.segments[0].calibration
     assert d.segments[1].plant_calibration == cbr.Calibration(1.0, 0.0)
-    assert [ln for ln in text.splitlines() if ln.startswith("#")] == [ln for ln in new.splitlines() if ln.startswith("#")]
+    def comments(t):
+        return [ln for ln in t.splitlines() if ln.startswith("#")]
+
+    assert comments(text) == comments(new)
 
 
 def test_rewrite_keeps_inline_comments_and_completes_the_tables():
