@@ -1,4 +1,4 @@
-"""Benchmark of recording and replay (issue 7's speed targets); prints medians.
+"""Benchmark of recording and replay against their speed targets; prints medians.
 
     python bench/bench_recorder.py [--runs 3] [--seconds 10] [--messages 200000] [--skip-session]
 
