@@ -11,7 +11,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 import teleop.messages as msg
-from teleop.nodes.recorder import RecordingWriter, is_derived_topic
+from teleop.recording import RecordingWriter, is_derived_topic
 from teleop.transport import Node, free_port, key_prefix, loopback_endpoint, make_config, open_session
 
 ROBOT = "xu-simaan-7.5mm"
@@ -123,5 +123,6 @@ def replay_args(sub: Subscriber, *extra):
 def one_line_error(r: subprocess.CompletedProcess, command: str) -> str:
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
-    assert len(lines) == 1 and lines[0].startswith(f"teleop {command}: error:") and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"teleop {command}: error:"), r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
     return lines[0]

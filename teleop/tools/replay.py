@@ -48,7 +48,7 @@ import cbr.robots as robots
 from cbr.robots import DEFAULT_ROBOT
 from teleop.clock import Histogram, StopFlag, loop_thread_setup, restore_thread_scheduling, thread_scheduling
 from teleop.errors import ConfigError, TeleopError
-from teleop.nodes.recorder import is_derived_topic
+from teleop.recording import is_derived_topic
 from teleop.recording.reader import open_scanner, read_summary
 from teleop.session import Monitor, SessionOptions, run_session
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
