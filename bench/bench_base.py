@@ -6,7 +6,7 @@ Robots: the UR5 of example-robot-data (6-DoF base, needs the wheel) and the
 shipped 4-DoF stage (cbr/robots/base/stage4.urdf), each carrying the two-segment
 robot robots/two_segment_4p2mm.toml (circular model).  Prints medians over
 ``--repeats`` timed calls (each the mean of a batch, after a warm-up) and
-their ratios to the budgets of issue 5: FK + Jacobian <= 30 us (6-DoF base,
+their ratios to the budgets: FK + Jacobian <= 30 us (6-DoF base,
 2 segments), one IK step <= 100 us.
 """
 
@@ -80,8 +80,10 @@ def bench(name: str, urdf: Path, frame: str, q_base: np.ndarray, repeats: int) -
     st = ik.step(q_lim, b, beyond)
     t_qp = median_us(lambda: ik.step(q_lim, b, beyond), repeats, batch=50)
     print(f"{name} ({robot.nv_base}-DoF base, {robot.n_segments} segments, nv = {robot.nv}):")
-    print(f"  FK + Jacobian           median {t_fk:7.1f} us   ratio to {FK_BUDGET_US:.0f} us budget {t_fk / FK_BUDGET_US:.2f}")
-    print(f"  IK step (near target)   median {t_ik:7.1f} us   ratio to {IK_BUDGET_US:.0f} us budget {t_ik / IK_BUDGET_US:.2f}")
+    print(f"  FK + Jacobian           median {t_fk:7.1f} us   "
+          f"ratio to {FK_BUDGET_US:.0f} us budget {t_fk / FK_BUDGET_US:.2f}")
+    print(f"  IK step (near target)   median {t_ik:7.1f} us   "
+          f"ratio to {IK_BUDGET_US:.0f} us budget {t_ik / IK_BUDGET_US:.2f}")
     print(f"    general path forced   median {t_general:7.1f} us   fast path speed-up {t_general / t_ik:.2f}x")
     print(f"    after prefetch        median {t_pre:7.1f} us   (prefetch itself {t_prefetch:.1f} us)")
     print(f"  IK step (far, v-limit)  median {t_far:7.1f} us   ratio {t_far / IK_BUDGET_US:.2f}")

@@ -1,4 +1,4 @@
-"""Speed of calibration fitting from a recording (issue 8 budget: a 60 s recording in <= 2 s).
+"""Speed of calibration fitting from a recording (budget: a 60 s recording in <= 2 s).
 
     python bench/bench_calibrate.py [--recording FILE.mcap] [--seconds 60] [--repeat 5]
 
@@ -36,7 +36,8 @@ def main() -> None:
     from cbr.model.calibration import fit_calibration
     from teleop.recording.samples import read_calibration_samples
 
-    path = Path(a.recording) if a.recording else Path(tempfile.gettempdir()) / f"cbr-bench-calibrate-{a.seconds:g}s.mcap"
+    path = (Path(a.recording) if a.recording
+            else Path(tempfile.gettempdir()) / f"cbr-bench-calibrate-{a.seconds:g}s.mcap")
     if not path.is_file():
         print(f"recording a {a.seconds:g} s uncalibrated session into {path} ...", file=sys.stderr)
         subprocess.run([sys.executable, "-m", "teleop.cli", "session", "--seconds", str(a.seconds), "--uncalibrated",

@@ -1,4 +1,4 @@
-"""Benchmark of the circular model (issue 4 targets): prints medians and ratios to the targets.
+"""Benchmark of the circular model: prints medians and ratios to the targets.
 
     python bench/bench_circular.py
 
@@ -44,7 +44,8 @@ def main() -> None:
 
     rows = []
     t = _median_us(lambda: circular_kinematics_psi(tl, d, L, xy, kap), 20000)
-    rows.append(("segment psi -> q, J_q_psi, pose, J_x_psi (plain floats)", f"{t:.2f} us", f"target 10 us: {t / 10:.2f}x"))
+    rows.append(("segment psi -> q, J_q_psi, pose, J_x_psi (plain floats)", f"{t:.2f} us",
+                 f"target 10 us: {t / 10:.2f}x"))
     t = _median_us(lambda: circular_kinematics(u, v, L, xy, kap), 20000)
     rows.append(("segment b -> q, J_q, pose, J_x (plain floats)", f"{t:.2f} us", f"target 10 us: {t / 10:.2f}x"))
     t = _median_us(lambda: seg.kinematics_psi(tl, d), 5000)
@@ -54,7 +55,8 @@ def main() -> None:
     bu, bv = rng.uniform(-1.5, 1.5, n), rng.uniform(-1.5, 1.5, n)
     t = _median_us(lambda: circular_batch(bu, bv, L, xy, kap), 3) * 1e-6
     rate = n / t
-    rows.append((f"numpy batch of {n} (q, J_q, pose, J_x)", f"{rate / 1e6:.2f} M configs/s", f"target 1 M/s: {rate / 1e6:.2f}x"))
+    rows.append((f"numpy batch of {n} (q, J_q, pose, J_x)", f"{rate / 1e6:.2f} M configs/s",
+                 f"target 1 M/s: {rate / 1e6:.2f}x"))
 
     rob = MultiSegmentRobot([
         CircularSegment(SegmentGeometry.uniform(1, 30e-3)),

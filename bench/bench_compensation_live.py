@@ -1,10 +1,10 @@
-"""Live compensation under a tip load (issue 10): pairs of real sessions, without and with compensation.
+"""Live compensation under a tip load: pairs of real sessions, without and with compensation.
 
 Each pair runs ``teleop session --seconds S --tip-force-n F`` twice, the second time with
 ``--compensate TARGET``, and reads ``tip_load.error_rms`` (true tip against the unloaded tip of the
 uncompensated command) from the summaries. Prints per pair: the RMS orientation and position errors,
 their ratios, the truth's solves and longest gap, the compensator's steps and step time, the slave's
-period error p99; then the medians. The issue asks for a ratio >= 5 (orientation, or position).
+period error p99; then the medians. Target: a ratio >= 5 (orientation, or position).
 
 Run:  python bench/bench_compensation_live.py [--pairs 4] [--seconds 10] [--target orientation|position]
 """

@@ -1,4 +1,4 @@
-"""Online wrench estimation and compensation (issue 10): observability, noise, speed, acceptance.
+"""Online wrench estimation and compensation: observability, noise, speed, acceptance.
 
 Prints, for one subsegment (Table 1 geometry, mode-1 unloaded states, the controller's kappa 1.169):
   * singular values of d tau / d wrench across the workspace: force only (m = 0) and all three
@@ -117,7 +117,8 @@ def speed(g, steps: int) -> None:
         _rows.evaluate(u, g, st.turn_base, st.wrench, True)
     ev = (time.thread_time() - c0) / 200 * 1e3
     cpu = 1e3 * float(np.median(T["step (thread CPU)"]))
-    print(f"one evaluation of the loaded rows with their Jacobian: {ev:.3f} ms CPU; the step costs {cpu / ev:.1f} of them")
+    print(f"one evaluation of the loaded rows with their Jacobian: {ev:.3f} ms CPU; "
+          f"the step costs {cpu / ev:.1f} of them")
     print(f"budget {BUDGET_MS:.0f} ms: estimation + restoration median {med:.2f} ms wall, {cpu:.2f} ms CPU "
           f"(ratio {med / BUDGET_MS:.2f} / {cpu / BUDGET_MS:.2f})")
 
@@ -205,8 +206,10 @@ def acceptance(g, steps: int) -> None:
     de = np.radians(15.0) + np.radians(45.0) * t
     B = np.stack([th * np.cos(de), th * np.sin(de)], axis=1)
     print(f"offline acceptance ({steps} steps at 100 Hz, sigma_tau {SIGMA} N), RMS against the unloaded truth:")
-    cases = [("0.5 N along +x_b", TL.ConstantForce((0.5, 0.0, 0.0))), ("0.5 N along -z_b", TL.ConstantForce((0.0, 0.0, -0.5))),
-             ("contact 300 N/m", TL.SpringContact((0.007, 0.0, 0.0), (-1.0, 0.0, 0.0), 300.0)), ("no load", TL.NoLoad())]
+    cases = [("0.5 N along +x_b", TL.ConstantForce((0.5, 0.0, 0.0))),
+             ("0.5 N along -z_b", TL.ConstantForce((0.0, 0.0, -0.5))),
+             ("contact 300 N/m", TL.SpringContact((0.007, 0.0, 0.0), (-1.0, 0.0, 0.0), 300.0)),
+             ("no load", TL.NoLoad())]
     for name, load in cases:
         for target in ("orientation", "position"):
             r = TC.offline_trial(B, load, target, g, KAPPA, SIGMA, seed=2)

@@ -1,4 +1,4 @@
-"""Speed of the loaded subsegment solves (issue 3, paper Sec. 5, Table 5 case).
+"""Speed of the loaded subsegment solves (paper Sec. 5, Table 5 case).
 
 Prints medians (ms) over --repeat runs, for one subsegment (Table 1, mode 2,
 alpha = 30 deg, delta = 15 deg, f_e = (0, -0.5) N):
@@ -8,7 +8,7 @@ alpha = 30 deg, delta = 15 deg, f_e = (0, -0.5) N):
   * restoration: orientation, position (paper's variant, shooting on alpha), position-exact,
   * the cost of one evaluation of the 16 rows with and without their Jacobian.
   * segments of n = 2 and 10 subsegments (f_e = (0, -0.2) N in the base frame).
-Budget (issue 3): deflection or restoration of one subsegment <= 5 ms; n = 10: <= 20 ms.
+Budget: deflection or restoration of one subsegment <= 5 ms; n = 10: <= 20 ms.
 
 Run:  python bench/bench_loads.py [--repeat N]
 """

@@ -1,4 +1,4 @@
-"""Long run: master, slave, plant and logger for ten minutes at 1 kHz (issue: reliability).
+"""Long run: master, slave, plant and logger for ten minutes at 1 kHz (memory growth, deadline misses).
 
     python bench/bench_longrun.py [--seconds 600] [--robot FILE] [--json PATH]
 
@@ -8,7 +8,7 @@ slave's command-period figures (from the commands' send stamps: p99 |period - 1 
 of periods over 2 ms, i.e. deadline misses) and every node's resident memory (VmRSS).  At the end:
 memory growth per node from the end of the first minute to the end (target < 20 MB) and the last
 minute's miss rate against the first minute's (target: no worse).  Not part of the tests (it runs
-for ten minutes); the README gives its figures.
+for ten minutes); docs/benchmarks.md gives its figures.
 """
 
 from __future__ import annotations
@@ -103,8 +103,9 @@ def main() -> int:
     extra = {"record": ["--out", os.path.join(tmp, "longrun.mcap")], "master": ["--master", "figure8"]}
     procs = {}
     for n in NODES:
-        procs[n] = subprocess.Popen([sys.executable, "-m", "teleop.cli", n, "--robot", a.robot, *extra.get(n, []), *args(n)],
-                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs[n] = subprocess.Popen(
+            [sys.executable, "-m", "teleop.cli", n, "--robot", a.robot, *extra.get(n, []), *args(n)],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         if n == "plant":
             time.sleep(3.0)  # its exact tables (cached after the first run)
     time.sleep(3.0)

@@ -1,4 +1,4 @@
-"""Speed of the exact subsegment solve (issue: exact kinestatics).
+"""Speed of the exact subsegment solve (cbr.model.subsegment.solve_subsegment).
 
 Prints medians (ms) and ratios:
   * cold solve from the circular-model guess (Table 1, modes 1 and 2),

@@ -2,7 +2,7 @@
 
     python bench/bench_teleop.py [--seconds 10] [--robot FILE]
 
-Prints medians and percentiles next to the issue's targets: slave loop at
+Prints medians and percentiles next to the targets: slave loop at
 1 kHz p99 |period error| <= 100 us and <= 0.01 % of periods over 2 ms;
 master-to-command latency across processes p50 <= 0.3 ms, p99 <= 1 ms;
 slave compute per tick <= 300 us.  ``--seconds 60`` gives the 60 s figure.
@@ -174,18 +174,21 @@ def main() -> None:
          f"{s['compute_us']['p50']:.0f} / {s['compute_us']['p99']:.0f} us", "<= 300 us"),
         ("  all work per tick, bookkeeping incl. (p50 / p99)",
          f"{(s.get('work_us') or {}).get('p50', float('nan')):.0f} / "
-         f"{(s.get('work_us') or {}).get('p99', float('nan')):.0f} us", "(commands out, then states, status, prefetch)"),
+         f"{(s.get('work_us') or {}).get('p99', float('nan')):.0f} us",
+         "(commands out, then states, status, prefetch)"),
         ("plant step (p50 / p99)", f"{p['step_p50_us']:.1f} / {p['step_p99_us']:.1f} us", "< 1000 us"),
         ("plant exact table", f"{p['table_s']:.2f} s" + (" (cache)" if p["table_from_cache"] else " (built)"), ""),
         ("one exact solve", ", ".join(f"{v:.1f}" for v in p["exact_solve_ms"]) + " ms", "(why the table)"),
         (f"slave loop rate ({a.seconds:g} s session)", f"{s['loop_rate_hz']:.2f} Hz", "1000 Hz"),
         ("|period error| p50 / p99 / max", f"{pe['p50']:.0f} / {pe['p99']:.0f} / {pe['max']:.0f} us", "p99 <= 100 us"),
         ("  wake-up lateness p50 / p99 / max (before holds)", " / ".join(
-            f"{(s.get('wake_lateness_us') or {}).get(k, float('nan')):.0f}" for k in ("p50", "p99", "max")) + " us", ""),
+            f"{(s.get('wake_lateness_us') or {}).get(k, float('nan')):.0f}"
+            for k in ("p50", "p99", "max")) + " us", ""),
         ("periods over 2 ms", f"{100 * s['periods_over_2ms_fraction']:.3f} %", "<= 0.01 %"),
         ("master-to-command latency p50 / p99", f"{la['p50']:.0f} / {la['p99']:.0f} us", "300 / 1000 us"),
         ("  of which transport / wait for tick / tick (p50)",
-         " / ".join(f"{br.get(k, {}).get('p50', float('nan')):.0f}" for k in ("transport", "wait", "tick")) + " us", ""),
+         " / ".join(f"{br.get(k, {}).get('p50', float('nan')):.0f}"
+                    for k in ("transport", "wait", "tick")) + " us", ""),
         ("ticks held for a due master sample / re-based", f"{lp.get('holds')} / {lp.get('rebases')}", ""),
         ("slave loop thread", f"CPU {rt.get('loop_cpu')}, {rt.get('loop_scheduler')}", ""),
         ("machine during the session", f"load {mach['load_1min']:.2f}; " + ", ".join(

@@ -10,7 +10,7 @@ the loaded :class:`RobotDescription` is SI.  Layout of a file::
     description = "..."                # optional
     illustrative = ["segments[0].limits.pull_stroke_mm", ...]   # values not from the paper
 
-    [base]                             # optional: the rigid base (issue: Pinocchio base)
+    [base]                             # optional: the rigid base (a Pinocchio model, cbr.kinematics.base)
     urdf = "base/stage4.urdf"          # optional: URDF of the base, relative to this file
     attach_frame = "cbr_mount"         # required with urdf: the frame carrying the BDS
     position_mm = [0.0, 0.0, 0.0]      # pose of the BDS in the attach frame (in the world without urdf)
@@ -121,7 +121,8 @@ class RobotDescription:
     #: the URDF frame the BDS is attached to (with ``base_urdf``)
     base_attach_frame: str | None = None
 
-    def build(self, model: str = "circular", plant: bool = False, resolution: Resolution | None = None) -> MultiSegmentRobot:
+    def build(self, model: str = "circular", plant: bool = False,
+              resolution: Resolution | None = None) -> MultiSegmentRobot:
         """The :class:`MultiSegmentRobot` of this description.
 
         ``model``: "circular" or "exact"; ``plant=True`` uses the plant's
@@ -146,14 +147,17 @@ class RobotDescription:
             ang = ", ".join(f"{math.degrees(a):g}" for a in s.angular_positions_rad)
             t = g.tubes[0]
             lines.append(
-                f"  segments[{k}] {s.name}: L = {g.length_m * 1e3:g} mm ({g.n} subsegment{'s' if g.n != 1 else ''}: {lens} mm), "
+                f"  segments[{k}] {s.name}: L = {g.length_m * 1e3:g} mm "
+                f"({g.n} subsegment{'s' if g.n != 1 else ''}: {lens} mm), "
                 f"r = {g.pitch_radius_m * 1e3:g} mm, sigma = ({ang}) deg, "
-                f"tubes {t.outer_diameter_m * 1e3:g}/{t.inner_diameter_m * 1e3:g} mm E = {t.youngs_modulus_pa * 1e-9:g} GPa"
+                f"tubes {t.outer_diameter_m * 1e3:g}/{t.inner_diameter_m * 1e3:g} mm "
+                f"E = {t.youngs_modulus_pa * 1e-9:g} GPa"
             )
             lines.append(
                 f"      stroke -{s.limits.pull_stroke_m * 1e3:g}..+{s.limits.push_stroke_m * 1e3:g} mm, "
                 f"bending <= {math.degrees(s.limits.max_bending_rad):g} deg, "
-                f"calibration kappa = {s.calibration.kappa:g}, theta_Lc = {math.degrees(s.calibration.theta_lc_rad):g} deg"
+                f"calibration kappa = {s.calibration.kappa:g}, "
+                f"theta_Lc = {math.degrees(s.calibration.theta_lc_rad):g} deg"
             )
         if self.illustrative:
             lines.append(f"  illustrative (not from the paper): {len(self.illustrative)} values")
@@ -184,7 +188,8 @@ class _Checker:
         return True
 
     def number(self, path, v, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, unit=""):
-        rng = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}{' ' + unit if unit else ''}"
+        rng = (f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+               f"{' ' + unit if unit else ''}")
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.add(path, v, rng)
             return None
@@ -224,7 +229,8 @@ _CAL_KEYS = ("kappa", "theta_lc_deg")
 def _calibration(c: _Checker, path, d, required=True):
     if not c.table(path, d, _CAL_KEYS if required else (), _CAL_KEYS if not required else ()):
         return None
-    k = c.number(_join(path, "kappa"), d["kappa"], 0.0, 10.0, lo_open=True) if "kappa" in d else (None if required else 1.0)
+    k = (c.number(_join(path, "kappa"), d["kappa"], 0.0, 10.0, lo_open=True) if "kappa" in d
+         else (None if required else 1.0))
     if "theta_lc_deg" in d:
         t = c.number(_join(path, "theta_lc_deg"), d["theta_lc_deg"], -90.0, 90.0, unit="deg")
     else:  # an optional theta_Lc defaults to the value consistent with kappa
@@ -251,7 +257,8 @@ def _segment(c: _Checker, path, d):
         if "pitch_radius_mm" in d else None
     ang = [0.0, 120.0, 240.0]
     if "angular_positions_deg" in d:
-        ang = c.numbers(_join(path, "angular_positions_deg"), d["angular_positions_deg"], 3, lo=-360.0, hi=360.0, unit="deg")
+        ang = c.numbers(_join(path, "angular_positions_deg"), d["angular_positions_deg"], 3,
+                        lo=-360.0, hi=360.0, unit="deg")
         if ang is not None:
             for i in range(3):
                 for j in range(i):
@@ -296,7 +303,8 @@ def _segment(c: _Checker, path, d):
             if "kappa" in p or "theta_lc_deg" in p:
                 plant_cal = _calibration(c, pp, {k: p[k] for k in _CAL_KEYS if k in p}, required=False)
             if "pitch_radius_mm" in p:
-                plant_r = c.number(_join(pp, "pitch_radius_mm"), p["pitch_radius_mm"], 0.0, 100.0, lo_open=True, unit="mm")
+                plant_r = c.number(_join(pp, "pitch_radius_mm"), p["pitch_radius_mm"], 0.0, 100.0,
+                                   lo_open=True, unit="mm")
     # holes of this segment's secondaries and the primary must not overlap
     if r is not None and ang is not None and tubes is not None:
         pts = [(r * math.cos(math.radians(a)), r * math.sin(math.radians(a)), tubes[i].outer_diameter_m * 1e3 / 2)
@@ -356,7 +364,8 @@ def parse_robot(data: dict, source: str = "<dict>") -> RobotDescription:
     c = _Checker()
     if not c.table("", data, _TOP_REQUIRED, _TOP_OPTIONAL):
         raise RobotFileError(source, c.problems)
-    if "schema_version" in data and (isinstance(data["schema_version"], bool) or data["schema_version"] != SCHEMA_VERSION):
+    if "schema_version" in data and (isinstance(data["schema_version"], bool)
+                                     or data["schema_version"] != SCHEMA_VERSION):
         c.add("schema_version", data["schema_version"], f"{SCHEMA_VERSION}")
     name = c.string("name", data["name"]) if "name" in data else None
     if name is not None and not name.strip():

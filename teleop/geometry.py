@@ -84,7 +84,8 @@ def matrix_from_rotvec(r: Sequence[float]) -> Mat3:
     x, y, z = r
     a = math.sqrt(x * x + y * y + z * z)
     if a < 1e-12:
-        return matrix_from_quat((1.0, 0.5 * x, 0.5 * y, 0.5 * z)) if a > 0 else ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        return (matrix_from_quat((1.0, 0.5 * x, 0.5 * y, 0.5 * z)) if a > 0
+                else ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
     s = math.sin(0.5 * a) / a
     return matrix_from_quat((math.cos(0.5 * a), x * s, y * s, z * s))
 

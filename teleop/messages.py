@@ -399,7 +399,8 @@ def encode_load(seq: int, t_send_ns: int, command_seq: int, tip_position_m, tip_
     qt = tuple(float(v) for v in q_of_tau_m)
     f = tuple(float(v) for v in force_true_bds_n)
     if len(tau) != len(qt) or len(tau) % 3 or not tau or len(f) != 3:
-        raise DecodeError("size", f"{len(tau)} forces, {len(qt)} lengths, {len(f)} force components; expected 3K, 3K, 3")
+        raise DecodeError("size", f"{len(tau)} forces, {len(qt)} lengths, {len(f)} force components; "
+                                  "expected 3K, 3K, 3")
     vals = tau + qt + f
     _finite(vals, "load values")
     st = _LOAD_STRUCTS.get(len(vals))

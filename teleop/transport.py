@@ -145,7 +145,8 @@ def add_transport_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable); default tcp/127.0.0.1:<the node's port>")
     g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="endpoint to connect to (repeatable), e.g. a zenoh router; default the other nodes' loopback ports")
+                   help="endpoint to connect to (repeatable), e.g. a zenoh router; "
+                        "default the other nodes' loopback ports")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 configuration file to start from")
 
 

@@ -39,17 +39,19 @@ def ur5_urdf() -> Path:
     p = cmeel_share_file(UR5_RELATIVE)
     if p is None:
         pytest.fail(f"the UR5 URDF <cmeel prefix>/share/{UR5_RELATIVE} is not installed: "
-                    "pip install example-robot-data (part of the test requirements of issue 5)")
+                    "pip install example-robot-data (part of the 'test' extra)")
     return p
 
 
 def stage_robot(toml: str = "two_segment_4p2mm.toml", geometry: bool = False) -> WholeBodyRobot:
     urdf, frame = shipped_base_urdf("stage4")
-    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), urdf, frame, geometry=geometry)
+    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), urdf, frame,
+                                           geometry=geometry)
 
 
 def ur5_robot(toml: str = "two_segment_4p2mm.toml") -> WholeBodyRobot:
-    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), ur5_urdf(), "tool0", geometry=False)
+    return WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / toml), ur5_urdf(), "tool0",
+                                           geometry=False)
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -233,11 +235,11 @@ def test_one_straight_segment_among_bent_ones():
 
 def test_exact_model_continuum_composes_too():
     urdf, frame = shipped_base_urdf("stage4")
-    robot = WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"), urdf, frame,
-                                            model="exact", geometry=False)
+    robot = WholeBodyRobot.from_description(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"),
+                                            urdf, frame, model="exact", geometry=False)
     q, b = np.array([0.01, 0.0, 0.02, 0.4]), np.array([[0.3, -0.1]])
     circ = stage_robot("xu_simaan_7p5mm.toml")
-    # mode 1 with one subsegment is exactly circular (README): same pose, Jacobian to the FD accuracy
+    # mode 1 with one subsegment is exactly circular (docs/model.md): same pose, Jacobian to the FD accuracy
     np.testing.assert_allclose(robot.transform_world_from_tip(q, b), circ.transform_world_from_tip(q, b), atol=1e-9)
     np.testing.assert_allclose(robot.jacobian(q, b), circ.jacobian(q, b), atol=1e-6)
 
@@ -261,7 +263,7 @@ def test_bad_configuration_is_a_parameter_error():
 
 
 def test_robot_description_names_its_base():
-    """Every shipped robot names a base URDF and attach frame that load (issue: base from the description)."""
+    """Every shipped robot names a base URDF and attach frame that load (the base comes from the description)."""
     import glob
 
     import cbr
@@ -317,7 +319,8 @@ def test_locked_base_keeps_the_attach_frame_where_the_joints_put_it():
 
 def test_description_without_a_base_gets_the_fixed_base():
     from dataclasses import replace
-    desc = replace(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"), base_urdf=None, base_attach_frame=None)
+    desc = replace(cbr.load_description(ROOT / "cbr" / "robots" / "xu_simaan_7p5mm.toml"),
+                   base_urdf=None, base_attach_frame=None)
     robot = WholeBodyRobot.from_description(desc, geometry=False)
     assert robot.nq_base == 0
     b = np.array([[0.2, -0.1]])

@@ -2,7 +2,7 @@
 
 Real processes (master, slave, plant, logger) over real zenoh on loopback, a real MCAP recording
 written and read back; the plant's truth is the description's kappa = 1.169, theta_Lc = 15.21 deg
-with its tracker noise on (seed 0).  Acceptance (issue 8): kappa within 1 %, theta_Lc within 0.3 deg,
+with its tracker noise on (seed 0).  Acceptance: kappa within 1 %, theta_Lc within 0.3 deg,
 and the calibrated session's RMS tip bending-angle error at least 10x smaller.
 
 Which error: the bend the plant really reaches against the bend the controller's model assigns to
@@ -11,10 +11,10 @@ recording), over every plant state while following.  That is what a calibration 
 that: the actuators' lag behind the commands (a plant process stalled on a loaded machine lags by
 tens of ms) is left out by taking the q applied rather than the q commanded.  The session summary's
 ``tracking_rms`` compares the tip with the operator's target instead, so it also holds the
-controller's lag behind a moving target; since the slave's orientation weight was corrected (its
-orientation drifted ~1 deg into the base-roll / bend direction) the summary's ``bending_angle_rad``
-improves by 14x too (3.46 -> 0.24 deg): it is checked for the issue's 10x as well (the factors are
-printed and in the README).
+controller's lag behind a moving target; with the slave's orientation weight (which keeps its orientation
+from drifting ~1 deg into the base-roll / bend direction) the summary's ``bending_angle_rad``
+improves by 14x too (3.46 -> 0.24 deg): it is checked for the same 10x as well (the factors are
+printed and in docs/benchmarks.md).
 """
 
 import json
@@ -75,7 +75,8 @@ def test_uncalibrated_session_calibrate_and_calibrated_session(tmp_path):
                         "--plot", str(png)], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
-    print("\n" + json.dumps({k: rep[k] for k in ("kappa", "kappa_ci", "theta_lc_deg", "residual_rms_deg", "samples_used", "samples_rejected")}))
+    print("\n" + json.dumps({k: rep[k] for k in ("kappa", "kappa_ci", "theta_lc_deg", "residual_rms_deg",
+                                                  "samples_used", "samples_rejected")}))
     assert rep["source"] == "tracker" and rep["samples_used"] > 100
     assert abs(rep["kappa"] - 1.169) / 1.169 < 0.01, rep
     assert abs(rep["theta_lc_deg"] - 15.21) < 0.3, rep
@@ -92,10 +93,12 @@ def test_uncalibrated_session_calibrate_and_calibrated_session(tmp_path):
     e_a, n_a = _bend_error_vs_model(rec_a, 1.0)
     e_b, n_b = _bend_error_vs_model(rec_b, rep["kappa"])
     assert n_a > 1500 and n_b > 1500
-    print(f"\nbend error vs the controller's model: uncalibrated {math.degrees(e_a):.3f} deg, calibrated {math.degrees(e_b):.3f} deg, "
+    print(f"\nbend error vs the controller's model: uncalibrated {math.degrees(e_a):.3f} deg, "
+          f"calibrated {math.degrees(e_b):.3f} deg, "
           f"ratio {e_a / e_b:.1f}; summary bending {math.degrees(a['tracking_rms']['bending_angle_rad']):.3f} -> "
           f"{math.degrees(b['tracking_rms']['bending_angle_rad']):.3f} deg, orientation "
-          f"{math.degrees(a['tracking_rms']['angle_rad']):.3f} -> {math.degrees(b['tracking_rms']['angle_rad']):.3f} deg, "
+          f"{math.degrees(a['tracking_rms']['angle_rad']):.3f} -> "
+          f"{math.degrees(b['tracking_rms']['angle_rad']):.3f} deg, "
           f"tracker position {a['tracking_rms_tracker']['position_m'] * 1e3:.3f} -> "
           f"{b['tracking_rms_tracker']['position_m'] * 1e3:.3f} mm")
     assert e_a > math.radians(2.0)  # the uncalibrated controller under-bends by ~1/1.169

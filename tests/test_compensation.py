@@ -1,4 +1,4 @@
-"""Online compensation of a tip load (cbr.statics.compensation, teleop.nodes.tip_load, teleop.nodes.compensator; issue 10).
+"""Online compensation of a tip load (cbr.statics.compensation, teleop.nodes.tip_load, teleop.nodes.compensator).
 
 Checked against the truth independently: a compensated command is fed back through the loaded
 deflection (cbr.statics.loads.deflect) and must give the unloaded orientation / position; the offline
@@ -151,7 +151,8 @@ def test_truth_under_contact_is_a_fixed_point_and_seeded():
     assert np.abs(np.array(w.force_n) - a.wrench.force_n).max() < 1e-6
     assert 0.2 < float(np.linalg.norm(a.force_bds_n)) < 0.4  # 400 N/m x (1 mm less the deflection)
     assert np.array_equal(a.tau_measured_n, b.tau_measured_n) and not np.array_equal(a.tau_measured_n, a.tau_n)
-    assert abs(float(np.linalg.norm(oop)) - abs(float(f_at_pose @ TL.rotation_bds_from_sps(a.state.delta_rad)[:, 2]))) < 1e-12
+    assert abs(float(np.linalg.norm(oop))
+               - abs(float(f_at_pose @ TL.rotation_bds_from_sps(a.state.delta_rad)[:, 2]))) < 1e-12
 
 
 @pytest.mark.parametrize("theta_deg", [23.0, 35.0])

@@ -1,4 +1,4 @@
-"""Tip-wrench estimation from the actuation forces (cbr.statics.estimation, issue 10).
+"""Tip-wrench estimation from the actuation forces (cbr.statics.estimation).
 
 Independent checks: the sensitivity against central differences of cbr.statics.loads.deflect, round
 trips deflect -> estimate, the length sensitivity against a re-estimate, the force balance of the

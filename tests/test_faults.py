@@ -1,5 +1,5 @@
-"""Fault injection on real processes over zenoh on loopback (issue: reliability): a frozen master, a killed
-plant, targets beyond every limit, listening sockets, and bad command-line input."""
+"""Fault injection on real processes over zenoh on loopback: a frozen master, a killed plant, targets beyond
+every limit, listening sockets, and bad command-line input."""
 
 import math
 import os
@@ -136,8 +136,9 @@ def _listening_sockets(pid: int) -> list[str]:
 
 
 def test_limits_hold_on_every_published_sample_and_sockets_bind_loopback(mesh):
-    """A master far beyond the workspace (the slave scales a 70 deg circle made for scale 1 by 10): every command inside the strokes, the bending limit, the base's
-    joint limits and the rate limits, with the limit flags set; every listening socket on 127.0.0.1."""
+    """A master far beyond the workspace (the slave scales a 70 deg circle made for scale 1 by 10): every command
+    inside the strokes, the bending limit, the base's joint limits and the rate limits, with the limit flags set;
+    every listening socket on 127.0.0.1."""
     m, node, col, procs = mesh
     procs["plant"] = m.start("plant", "plant")
     procs["slave"] = m.start("slave", "slave", "--scale", "10")
@@ -218,6 +219,7 @@ def test_an_in_process_replay_leaves_the_caller_unscheduled():
     from teleop.tools.replay import ReplayOptions, run_replay
     before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
     r = run_replay(make_config([], []), "recordings/sample_circle_xu_simaan.mcap",
-                   ReplayOptions(rate=50.0, wait_subscriber_s=0, progress=False, keyboard=False), StopFlag(install=False))
+                   ReplayOptions(rate=50.0, wait_subscriber_s=0, progress=False, keyboard=False),
+                   StopFlag(install=False))
     assert r["messages"] > 1000
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)) == before

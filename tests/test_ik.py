@@ -1,4 +1,5 @@
-"""Differential IK (cbr.kinematics.ik): convergence, limits on every step, closest feasible configuration, singularities."""
+"""Differential IK (cbr.kinematics.ik): convergence, limits on every step, closest feasible configuration,
+singularities."""
 
 from __future__ import annotations
 
@@ -16,14 +17,14 @@ from cbr.kinematics.base import load_base
 from cbr.kinematics.ik import DifferentialIK, IKStep, InfeasibleConfigurationError
 from cbr.kinematics.wholebody import WholeBodyRobot
 
-#: Acceptance of issue 5: final errors of reachable targets.
+#: Acceptance: final errors of reachable targets.
 CONVERGED_POSITION_M = 1e-9
 CONVERGED_ORIENTATION_RAD = 1e-9
 #: The IK's stationary point of an unreachable target may be worse than an independent optimiser's by this much (m^2).
 CLOSEST_COST_TOL = 1e-10
 #: The UR5's unreachable target ends sliding along the bending disk (linear convergence): the stall criterion
-#: (cbr.kinematics.ik.STALL_DECREASE_M) stops it this close to the optimum (m^2 of weighted squared error; measured 7e-9,
-#: i.e. 5 nm of weighted error at 0.67 m).
+#: (cbr.kinematics.ik.STALL_DECREASE_M) stops it this close to the optimum (m^2 of weighted squared error;
+#: measured 7e-9, i.e. 5 nm of weighted error at 0.67 m).
 UR5_CLOSEST_COST_TOL = 2e-8
 #: Step of the tests' IK (s): larger than the 1 kHz default so that targets are reached in a few hundred steps.
 TEST_DT = 0.01
@@ -180,7 +181,8 @@ FIXED_MOUNT = """<robot name="fixed"><link name="world"/><joint name="m" type="f
 
 
 def test_unreachable_stroke_and_bending_limits_hold(tmp_path):
-    """Fixed base (a URDF without joints): the continuum alone, a target 30 mm sideways; strokes and bending saturate."""
+    """Fixed base (a URDF without joints): the continuum alone, a target 30 mm sideways; strokes and bending
+    saturate."""
     u = tmp_path / "fixed.urdf"
     u.write_text(FIXED_MOUNT)
     robot = WholeBodyRobot(load_base(u, "mount", geometry=False),

@@ -94,7 +94,8 @@ def test_q_delta_reduces_to_the_unloaded_row(unloaded):
     """Unloaded, Q_delta = 2 r sin(alpha/2) sum_i sin(delta_i) F_i = 0 and both out-of-plane rows vanish."""
     rows, _ = _rows.evaluate(_rows.u_from_unloaded(unloaded), GEOM, tuple(unloaded.turning), PlanarWrench(), False)
     di = unloaded.delta_rad + cbr.model.params.BETA * np.arange(3)
-    expect = 2 * GEOM.pitch_radius_m * math.sin(unloaded.alpha_rad / 2) * np.sum(np.sin(di) * unloaded.force_signed_n[:3])
+    expect = (2 * GEOM.pitch_radius_m * math.sin(unloaded.alpha_rad / 2)
+              * np.sum(np.sin(di) * unloaded.force_signed_n[:3]))
     assert abs(rows[3] - expect) < 1e-15
     assert abs(rows[3]) < 1e-14
 
@@ -121,7 +122,7 @@ def test_table5_deflected(deflected):
 
 
 def test_holding_delta_misses_table5_t_py(unloaded, deflected):
-    """The issue's observation: with delta held T_py is 4 units off; releasing it brings it within one."""
+    """With delta held, T_py is 4 units off Table 5; releasing delta brings it within one."""
     held = loads.solve_delta_fixed(unloaded.length_m[:3], unloaded.delta_rad, LOAD, GEOM, start=unloaded)
     assert _units_off(held.tip_position_sps_m[1] * 1e3, -8.013, 3) > 3.5
     assert _units_off(deflected.tip_position_sps_m[1] * 1e3, -8.013, 3) <= 1.5

@@ -11,7 +11,7 @@ from cbr.model.params import mode2
 from cbr.model.segment import SegmentGeometry
 from cbr.model.segment_models import CircularSegment, ExactSegment, make_segment
 
-POSE_AGREEMENT_M = 1e-9  # issue 4: mode 1 primary is an exact arc
+POSE_AGREEMENT_M = 1e-9  # circular vs exact pose (m): the mode 1 primary is an exact arc
 ROT_AGREEMENT = 1e-9
 CONFIGS_DEG = [(60.0, 15.0), (30.0, -100.0), (80.0, 200.0), (89.9, 45.0)]
 

@@ -11,7 +11,7 @@ from cbr.model.multisegment import LimitError, MultiSegmentRobot, SegmentLimits
 from cbr.model.segment import SegmentGeometry
 from cbr.model.segment_models import CircularSegment, ExactSegment
 
-LENGTH_TOL_M = 1e-12  # issue 4
+LENGTH_TOL_M = 1e-12  # agreement of lengths (m)
 FD_STEP = 1e-6
 JAC_TOL = 1e-8
 P = 21  # points per segment piece
@@ -22,7 +22,8 @@ def _three_segment(calibrated=False):
     return MultiSegmentRobot([
         CircularSegment(SegmentGeometry.uniform(1, 30e-3, pitch_radius_m=3e-3), calibration=cal),
         CircularSegment(SegmentGeometry.uniform(2, 12e-3, pitch_radius_m=2e-3),
-                        angular_positions_rad=(math.radians(60), math.radians(180), math.radians(300)), calibration=cal),
+                        angular_positions_rad=(math.radians(60), math.radians(180), math.radians(300)),
+                        calibration=cal),
         CircularSegment(SegmentGeometry.uniform(1, 20e-3, pitch_radius_m=1.2e-3),
                         angular_positions_rad=(0.3, 2.0, 4.5), calibration=cal),
     ])
@@ -73,7 +74,8 @@ def test_coupling_equals_backbone_lengths_measured_on_the_chained_arcs(cfg):
                 piece = c[start:] if j == k else c[start:start + P]
                 # the piece starts and ends in the holes at (x, y) of segment j's disks
                 np.testing.assert_allclose(piece[0], poses[j][:3, :3] @ (x, y, 0) + poses[j][:3, 3], atol=1e-15)
-                np.testing.assert_allclose(piece[-1], poses[j + 1][:3, :3] @ (x, y, 0) + poses[j + 1][:3, 3], atol=1e-15)
+                np.testing.assert_allclose(piece[-1], poses[j + 1][:3, :3] @ (x, y, 0) + poses[j + 1][:3, 3],
+                                           atol=1e-15)
                 if np.linalg.norm(cfg[j]) > 1e-3:  # the circumcentre is ill-conditioned near straight
                     assert _circle_residual(piece) < 1e-14
                 total += _arc_length(piece)
@@ -136,7 +138,8 @@ def test_exact_robot_matches_circular_robot_pose_in_mode_1():
     np.testing.assert_allclose(ke.tip_pose, kc.tip_pose, atol=1e-9)
     np.testing.assert_allclose(ke.jacobian, kc.jacobian, atol=1e-7)
     # pass-through terms identical, own-segment terms from the exact model
-    np.testing.assert_allclose(ke.q_m[1] - exact.segments[1].q_m(b[1]), kc.q_m[1] - circ.segments[1].q_m(b[1]), atol=1e-16)
+    np.testing.assert_allclose(ke.q_m[1] - exact.segments[1].q_m(b[1]), kc.q_m[1] - circ.segments[1].q_m(b[1]),
+                               atol=1e-16)
     with pytest.raises(ParameterError):
         exact.coupling_matrix()
 

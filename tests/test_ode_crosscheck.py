@@ -586,7 +586,8 @@ def test_B_resolution_optimal_on_ode_model(case):
     lengths = np.array([o["length"] for o in ode])
     e_L = float(np.max(np.abs(lengths - sol.length_m) / sol.length_m))
     print(f"\n[B] {name}: SLSQP {opt.message!r} nit={opt.nit} evaluations={prob.evaluations}, "
-          f"|c|={np.abs(c_opt).max():.1e}; rel. diff to library: forces {e_F:.2e}, moments {e_m:.2e}, lengths {e_L:.2e}")
+          f"|c|={np.abs(c_opt).max():.1e}; rel. diff to library: forces {e_F:.2e}, moments {e_m:.2e}, "
+          f"lengths {e_L:.2e}")
     assert opt.success, opt.message
     assert np.abs(c_opt).max() < 1e-10
     # the brief's bound is 1e-6 (SLSQP accuracy); the runs reach ~1e-10, so assert 1e-8

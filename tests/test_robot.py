@@ -61,7 +61,8 @@ BAD = [
     (lambda d: d["segments"][1]["backbones"]["inner_diameter_mm"].__setitem__(2, 0.6),
      "segments[1].backbones.inner_diameter_mm[2]"),
     (lambda d: d["segments"][0]["subsegment_lengths_mm"].__setitem__(1, 0.0), "segments[0].subsegment_lengths_mm[1]"),
-    (lambda d: d["segments"][0]["calibration"].__setitem__("theta_lc_deg", 15.21), "segments[0].calibration.theta_lc_deg"),
+    (lambda d: d["segments"][0]["calibration"].__setitem__("theta_lc_deg", 15.21),
+     "segments[0].calibration.theta_lc_deg"),
     (lambda d: d["segments"][0]["calibration"].__setitem__("kappa", 0.0), "segments[0].calibration.kappa"),
     (lambda d: d["segments"][0]["plant"].__setitem__("kapa", 1.0), "segments[0].plant.kapa"),
     (lambda d: d["segments"][1].__setitem__("angular_positions_deg", [0.0, 120.0, 240.0]),
@@ -145,7 +146,8 @@ def test_cli_kinematics_json_matches_the_library(capsys):
     rc, out, err = _run(capsys, ["kinematics", "--robot", f, "--config", "60,15", "--config", "80,-30", "--json"])
     assert rc == 0 and err == ""
     rep = json.loads(out)
-    b = [bending_vector_from_psi(math.radians(60), math.radians(15)), bending_vector_from_psi(math.radians(80), math.radians(-30))]
+    b = [bending_vector_from_psi(math.radians(60), math.radians(15)),
+         bending_vector_from_psi(math.radians(80), math.radians(-30))]
     rob = load_description(f).build()
     np.testing.assert_allclose(rep["q_m"], rob.q_m(b), atol=1e-15)
     np.testing.assert_allclose(rep["tip_position_m"], rob.tip_pose(b)[:3, 3], atol=1e-15)
@@ -165,7 +167,8 @@ def test_cli_kinematics_exact_model_and_text(capsys):
 
 @pytest.mark.parametrize("argv,needle", [
     (["kinematics", "--robot", "nonexistent.toml", "--config", "60,15"], "nonexistent.toml"),
-    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60,15", "--config", "70,0"], "1 segment"),
+    (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60,15", "--config", "70,0"],
+     "1 segment"),
     (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60"], "--config"),
     (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "100,0"], "theta_L"),
     (["kinematics", "--robot", str(ROBOTS / "xu_simaan_7p5mm.toml"), "--config", "60,0", "--model", "spline"], "model"),
@@ -180,6 +183,7 @@ def test_cli_check(capsys, tmp_path):
     rc, out, err = _run(capsys, ["check", str(ROBOTS / "two_segment_4p2mm.toml")])
     assert rc == 0 and "2 segments" in out and "OK" in out
     bad = tmp_path / "bad.toml"
-    bad.write_text((ROBOTS / "xu_simaan_7p5mm.toml").read_text().replace("pitch_radius_mm = 3.0", "pitch_radius_mm = -3.0"))
+    bad.write_text((ROBOTS / "xu_simaan_7p5mm.toml").read_text()
+                   .replace("pitch_radius_mm = 3.0", "pitch_radius_mm = -3.0"))
     rc, out, err = _run(capsys, ["check", str(bad)])
     assert rc == 2 and "segments[0].pitch_radius_mm" in err and err.count("\n") == 1

@@ -1,4 +1,4 @@
-"""Security (issue: reliability): nothing received is unpickled or evaluated, no message field is used as a
+"""Security: nothing received is unpickled or evaluated, no message field is used as a
 file path, and every listening socket of the pipeline's defaults is on 127.0.0.1 (the process test checks the
 live sockets: tests/test_faults.py)."""
 
@@ -19,13 +19,14 @@ def test_no_unpickling_or_evaluation_anywhere():
         tree = ast.parse(path.read_text(), str(path))
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
-                found += [f"{path.name}: import {a.name}" for a in node.names if a.name.split(".")[0] in FORBIDDEN_MODULES]
+                found += [f"{path.name}: import {a.name}" for a in node.names
+                          if a.name.split(".")[0] in FORBIDDEN_MODULES]
             elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in FORBIDDEN_MODULES:
                 found.append(f"{path.name}: from {node.module}")
             elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in FORBIDDEN_CALLS:
                 found.append(f"{path.name}:{node.lineno}: {node.func.id}()")
-            elif isinstance(node, ast.Attribute) and node.attr in ("load", "loads") and isinstance(node.value, ast.Name) \
-                    and node.value.id in ("yaml", "pickle"):
+            elif isinstance(node, ast.Attribute) and node.attr in ("load", "loads") \
+                    and isinstance(node.value, ast.Name) and node.value.id in ("yaml", "pickle"):
                 found.append(f"{path.name}:{node.lineno}: {node.value.id}.{node.attr}")
     assert SOURCES and not found, found
 

@@ -1,4 +1,4 @@
-"""Online wrench estimation and compensation in real sessions (issue 10): master, slave, plant as processes
+"""Online wrench estimation and compensation in real sessions: master, slave, plant as processes
 over zenoh on loopback; the plant carries a 0.5 N tip force (its loaded truth in a process of its own), the
 slave estimates it from the plant's actuation forces and restores the tip orientation online.
 
@@ -6,7 +6,7 @@ The >= 5x acceptance is the offline trial's (tests/test_compensation.py: the sam
 stepped in lock-step with the truth); in a live session on this 2-core machine the correction is applied
 20-40 ms late (one step costs 4-5 ms on a quiet core, 20 ms while master, plant and truth share it), so here
 the test asks that compensation runs cleanly and never makes the error worse, and that it has no effect
-without a load (README: figures and why)."""
+without a load (docs/benchmarks.md: figures and why)."""
 
 import json
 import math
@@ -15,7 +15,7 @@ import sys
 
 ROBOT = "xu-simaan-7.5mm"
 #: Live, the compensated load error must be below this fraction of the plain one: at least 2x better, where
-#: 15-17x was measured (README, bench/bench_compensation_live.py), with margin for a busy CI machine.
+#: 15-17x was measured (docs/benchmarks.md, bench/bench_compensation_live.py), with margin for a busy CI machine.
 SESSION_RATIO = 0.5
 #: Without a load, compensation may not move the tip by more than this (rad): far below the tracker's 0.2 deg.
 NULL_EFFECT_RAD = math.radians(0.02)

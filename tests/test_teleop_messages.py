@@ -30,7 +30,8 @@ def test_round_trips():
     assert c.values == (1e-3, -2e-3, 1e-3) and c.master_seq == 7 and c.limit_flags == 5
     st_ = m.decode_state(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q))
     assert st_.n_segments == 1 and st_.bending_rad == (0.1, 0.2) and st_.base_q == ()
-    sb = m.decode_state(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q, (0.01, -0.02, 0.05, 0.3)))
+    sb = m.decode_state(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q,
+                                       (0.01, -0.02, 0.05, 0.3)))
     assert sb.q_m == (1e-3, 0.0, -1e-3) and sb.bending_rad == (0.1, 0.2) and sb.base_q == (0.01, -0.02, 0.05, 0.3)
     bad = bytearray(m.encode_state(1, 2, 3, (1e-3, 0, -1e-3), (0.1, 0.2), (0, 0, 0.03), Q, (0.01,)))
     bad[HEADER_SIZE + 10] = 2  # n_base says 2, the payload carries 1

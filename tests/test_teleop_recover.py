@@ -23,7 +23,7 @@ from teleop.tools.recover import recover_recording
 from teleop.tools.replay import ReplayOptions, run_replay
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
 
-#: What a killed logger may lose: the messages of its last 0.2 s (the issue's bound).
+#: What a killed logger may lose (budget): the messages of its last 0.2 s.
 LOSS_S = 0.2
 
 

@@ -30,7 +30,8 @@ def test_replays_the_recorded_samples(tmp_path):
     q = (math.cos(0.1), math.sin(0.1), 0.0, 0.0)
     samples = [(5.0 + 0.002 * k, (0.001 * k, -0.002 * k, 0.0), q, k > 2, k == 7) for k in range(20)]
     path = tmp_path / "trial.mcap"
-    _write(path, samples, extra=[(5.1, b"\x01garbage"), (5.0, msg.encode_master(99, 0, int(4.0e9), (0, 0, 0), q, True, False))])
+    _write(path, samples, extra=[(5.1, b"\x01garbage"),
+                                 (5.0, msg.encode_master(99, 0, int(4.0e9), (0, 0, 0), q, True, False))])
     dev = make_device(MasterOptions(device=str(path)))
     assert isinstance(dev, RecordingDevice)
     assert dev.skipped == 2  # a malformed payload and one out of time order

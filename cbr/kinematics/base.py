@@ -220,14 +220,16 @@ def load_base(urdf_path: str | Path, attach_frame: str, *, package_dirs: Sequenc
         raise UrdfLoadError(str(path), "no such file")
     try:
         if geometry:
-            model, collision, visual = pin.buildModelsFromUrdf(str(path), package_dirs=_package_dirs(path, package_dirs))
+            model, collision, visual = pin.buildModelsFromUrdf(str(path),
+                                                               package_dirs=_package_dirs(path, package_dirs))
         else:
             model, collision, visual = pin.buildModelFromUrdf(str(path)), None, None
     except (ValueError, RuntimeError, OSError) as exc:  # how Pinocchio/urdfdom/coal report parse and mesh errors
         what = "model" if "valid URDF" in str(exc) or not geometry else "model or its geometry"
         raise UrdfLoadError(str(path), str(exc).strip(), what) from exc
     M = np.eye(4) if transform_attach_from_bds is None else np.array(transform_attach_from_bds, dtype=float)
-    if M.shape != (4, 4) or not np.all(np.isfinite(M)) or not np.allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-9) \
+    if M.shape != (4, 4) or not np.all(np.isfinite(M)) \
+            or not np.allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-9) \
             or not np.allclose(M[3], (0.0, 0.0, 0.0, 1.0)):
         raise BaseModelError(f"transform_attach_from_bds = {transform_attach_from_bds!r} is not a rigid transform "
                              "(4x4, orthonormal rotation, last row 0 0 0 1)", str(path))

@@ -218,7 +218,8 @@ class CalibrationFit:
             return None
         lo, hi = f.offset_ci_rad
         if (lo > 0.0 or hi < 0.0) and abs(f.offset_rad) > OFFSET_WARN_RAD:
-            return (f"the free Eq. (38) fit has o = (kappa - 1) 90 deg - theta_Lc = {math.degrees(f.offset_rad):.3f} deg "
+            return (f"the free Eq. (38) fit has o = (kappa - 1) 90 deg - theta_Lc = "
+                    f"{math.degrees(f.offset_rad):.3f} deg "
                     f"(interval {math.degrees(lo):.3f} .. {math.degrees(hi):.3f} deg), not 0: the data do not pass "
                     f"through straight; the written calibration is constrained to o = 0")
         return None

@@ -145,7 +145,8 @@ def arc_coefficients(t2: float) -> tuple[float, float, float, float, float]:
         B = 0.5 + t2 * (-1.0 / 24.0 + t2 * (1.0 / 720.0 + t2 * (-1.0 / 40320.0 + t2 * (1.0 / 3628800.0))))
         C = 1.0 / 6.0 + t2 * (-1.0 / 120.0 + t2 * (1.0 / 5040.0 + t2 * (-1.0 / 362880.0 + t2 * (1.0 / 39916800.0))))
         dA = -1.0 / 6.0 + t2 * (1.0 / 60.0 + t2 * (-1.0 / 1680.0 + t2 * (1.0 / 90720.0 + t2 * (-5.0 / 39916800.0))))
-        dB = -1.0 / 24.0 + t2 * (1.0 / 360.0 + t2 * (-1.0 / 13440.0 + t2 * (1.0 / 907200.0 + t2 * (-5.0 / 479001600.0))))
+        dB = -1.0 / 24.0 + t2 * (1.0 / 360.0 + t2 * (-1.0 / 13440.0
+                                                     + t2 * (1.0 / 907200.0 + t2 * (-5.0 / 479001600.0))))
         return A, B, C, dA, dB
     t = math.sqrt(t2)
     s, c = math.sin(t), math.cos(t)
@@ -169,7 +170,8 @@ def circular_q(
     kappa: float = 1.0,
 ) -> tuple[float, float, float]:
     """Actuation q_i = L_i - L (m), Eq. (36) (kappa = 1) or Eq. (39), for the secondaries."""
-    return tuple(-kappa * (x * theta_x_rad - y * theta_y_rad) for x, y in _positions(pitch_radius_m, angular_positions_rad))
+    return tuple(-kappa * (x * theta_x_rad - y * theta_y_rad)
+                 for x, y in _positions(pitch_radius_m, angular_positions_rad))
 
 
 def circular_tip_pose(theta_x_rad: float, theta_y_rad: float, length_m: float) -> np.ndarray:
@@ -254,12 +256,17 @@ def circular_batch(theta_x_rad, theta_y_rad, length_m: float, secondary_xy_m, ka
     ts2 = ts * ts
     s, c = np.sin(ts), np.cos(ts)
     A = np.where(small, 1.0 + t2 * (-1.0 / 6.0 + t2 * (1.0 / 120.0 + t2 * (-1.0 / 5040.0 + t2 / 362880.0))), s / ts)
-    B = np.where(small, 0.5 + t2 * (-1.0 / 24.0 + t2 * (1.0 / 720.0 + t2 * (-1.0 / 40320.0 + t2 / 3628800.0))), (1.0 - c) / ts2)
-    C = np.where(small, 1.0 / 6.0 + t2 * (-1.0 / 120.0 + t2 * (1.0 / 5040.0 + t2 * (-1.0 / 362880.0 + t2 / 39916800.0))),
+    B = np.where(small, 0.5 + t2 * (-1.0 / 24.0 + t2 * (1.0 / 720.0 + t2 * (-1.0 / 40320.0 + t2 / 3628800.0))),
+                 (1.0 - c) / ts2)
+    C = np.where(small,
+                 1.0 / 6.0 + t2 * (-1.0 / 120.0 + t2 * (1.0 / 5040.0 + t2 * (-1.0 / 362880.0 + t2 / 39916800.0))),
                  (ts - s) / (ts2 * ts))
-    dA = np.where(small, -1.0 / 6.0 + t2 * (1.0 / 60.0 + t2 * (-1.0 / 1680.0 + t2 * (1.0 / 90720.0 - t2 * 5.0 / 39916800.0))),
+    dA = np.where(small,
+                  -1.0 / 6.0 + t2 * (1.0 / 60.0 + t2 * (-1.0 / 1680.0 + t2 * (1.0 / 90720.0 - t2 * 5.0 / 39916800.0))),
                   (ts * c - s) / (2.0 * ts2 * ts))
-    dB = np.where(small, -1.0 / 24.0 + t2 * (1.0 / 360.0 + t2 * (-1.0 / 13440.0 + t2 * (1.0 / 907200.0 - t2 * 5.0 / 479001600.0))),
+    dB = np.where(small,
+                  -1.0 / 24.0 + t2 * (1.0 / 360.0 + t2 * (-1.0 / 13440.0
+                                                          + t2 * (1.0 / 907200.0 - t2 * 5.0 / 479001600.0))),
                   (ts * s - 2.0 * (1.0 - c)) / (2.0 * ts2 * ts2))
     L = length_m
     Jq = -kappa * np.stack([xy[:, 0], -xy[:, 1]], axis=1)

@@ -153,7 +153,8 @@ class Resolution:
             raise ParameterError("weights", self.weights, "a symmetric matrix")
         ev = np.linalg.eigvalsh(W)
         if ev.min() < -1e-12 * max(ev.max(), 1e-300):
-            raise ParameterError("weights", self.weights, f"positive semi-definite (smallest eigenvalue {ev.min():.3g})")
+            raise ParameterError("weights", self.weights,
+                                 f"positive semi-definite (smallest eigenvalue {ev.min():.3g})")
         if ev.max() <= 0:
             raise ParameterError("weights", self.weights, "a non-zero matrix")
 

@@ -87,7 +87,8 @@ def _check_b(bending_vector_rad) -> tuple[float, float]:
     try:
         u, v = (float(x) for x in bending_vector_rad)
     except (TypeError, ValueError):
-        raise ParameterError("bending_vector_rad", bending_vector_rad, "two finite angles (theta_x, theta_y) in rad") from None
+        raise ParameterError("bending_vector_rad", bending_vector_rad,
+                             "two finite angles (theta_x, theta_y) in rad") from None
     if not (math.isfinite(u) and math.isfinite(v)):
         raise ParameterError("bending_vector_rad", bending_vector_rad, "two finite angles (theta_x, theta_y) in rad")
     return u, v
