@@ -13,8 +13,11 @@ cost nothing per tick and little to query.
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -87,14 +90,12 @@ def realtime_setup(role: str | None = None) -> dict:
     is refused the node runs SCHED_OTHER and says so in what this returns (``"scheduler"``).
     Nothing is attempted with ``TELEOP_REALTIME=0``.
     """
-    import sys
     applied = {"switch_interval_s": SWITCH_INTERVAL_S, "timer_slack_ns": None, "scheduler": "other",
                "cpus": None}
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if not sys.platform.startswith("linux"):
         return applied
     try:
-        import ctypes
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(_PR_SET_TIMERSLACK, TIMER_SLACK_NS, 0, 0, 0) == 0:
             applied["timer_slack_ns"] = TIMER_SLACK_NS
@@ -158,7 +159,6 @@ def loop_thread_setup(realtime: bool = True, priority: int = RT_LOOP_PRIORITY) -
     """For the thread that runs a 1 kHz loop, once its node is set up: freeze the objects made so far
     out of the garbage collector's way (collections then scan only the loop's own garbage: tens of us
     instead of ms) and, when ``realtime``, move the thread to :func:`loop_cpu` at SCHED_FIFO ``priority``."""
-    import gc
     gc.collect()
     gc.freeze()
     applied = {"gc_frozen": gc.get_freeze_count(), "loop_cpu": None, "loop_scheduler": "other"}

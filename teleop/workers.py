@@ -4,6 +4,7 @@ through shared memory (:class:`SeqBlock`, a seqlock: no lock on the loop's side)
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import time
 
@@ -64,7 +65,6 @@ class SpawnedWorker:
     ``self._sin`` / ``self._sout``."""
 
     def __init__(self, target, name: str, n_in: int, n_out: int, args: tuple):
-        import multiprocessing as mp
         self._ctx = mp.get_context("spawn")
         self._in = self._ctx.RawArray("d", 1 + n_in)
         self._out = self._ctx.RawArray("d", 1 + n_out)

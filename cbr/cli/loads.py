@@ -12,7 +12,15 @@ import json
 import math
 import sys
 
+import numpy as np
+from scipy.integrate import solve_ivp
+
 from cbr.cli.common import EXIT_USAGE, add_model_options, attempt, build_segment, check_cli_angles, floats
+from cbr.errors import ParameterError
+from cbr.model.segment import SegmentSolution, rotation_bds_from_sps, solve_segment
+from cbr.model.subsegment import solve_subsegment
+from cbr.statics.loads import PlanarWrench, deflect, restore
+from cbr.statics.segment_loads import deflect_segment, restore_segment, unloaded_tip_base_m
 
 __all__ = ["add_load_commands"]
 
@@ -50,9 +58,6 @@ def _add_load_options(p: argparse.ArgumentParser) -> None:
 
 
 def _setup(args):
-    from cbr.errors import ParameterError
-    from cbr.statics.loads import PlanarWrench
-
     check_cli_angles(args)
     geom, res = build_segment(args)
     f = floats(args.force_n, "--force-n", (2,))
@@ -66,16 +71,10 @@ def _setup(args):
 
 def _segment_state(sol) -> dict:
     """JSON/table fields of a SegmentSolution or LoadedSegment: distal subsegment's loads, totals, tip."""
-    import numpy as np
-
-    from cbr.model.segment import SegmentSolution
-
     subs = sol.subsegments
     d = subs[0]
     L = sol.backbone_lengths_m
     if isinstance(sol, SegmentSolution):
-        from cbr.statics.segment_loads import unloaded_tip_base_m
-
         tip_b = unloaded_tip_base_m(sol)
     else:
         tip_b = sol.tip_position_base_m
@@ -96,10 +95,6 @@ def _segment_state(sol) -> dict:
 
 
 def _state(sol) -> dict:
-    import numpy as np
-
-    from cbr.model.segment import rotation_bds_from_sps
-
     # SubsegmentSolution (unloaded) and LoadedSubsegment share these fields
     f, phi, m, L = sol.f_n, sol.phi_rad, sol.m_nm, sol.length_m
     tip = sol.tip_position_sps_m
@@ -138,9 +133,6 @@ def _table(columns: list[tuple[str, dict]], wrench, frame: str = "base") -> str:
 
 def _curves(state: dict, geom, n: int = 60):
     """Backbone points (4 arrays (n, 2), SPS in-plane, m) by integrating the elastica from the base."""
-    import numpy as np
-    from scipy.integrate import solve_ivp
-
     r = geom.pitch_radius_m
     EI = geom.EI
     out = []
@@ -212,9 +204,6 @@ def _run(args, prog: str, work) -> int:
 
 def _cmd_deflect(args) -> int:
     def work(args):
-        from cbr.model.subsegment import solve_subsegment
-        from cbr.statics.loads import PlanarWrench, deflect
-
         geom, res, wrench = _setup(args)
         if geom.n > 1:
             return _deflect_segment(args, geom, res, wrench)
@@ -236,9 +225,6 @@ def _cmd_deflect(args) -> int:
 
 def _cmd_restore(args) -> int:
     def work(args):
-        from cbr.model.subsegment import solve_subsegment
-        from cbr.statics.loads import deflect, restore
-
         geom, res, wrench = _setup(args)
         if geom.n > 1:
             return _restore_segment(args, geom, res, wrench)
@@ -256,10 +242,6 @@ def _cmd_restore(args) -> int:
 
 
 def _deflect_segment(args, geom, res, wrench):
-    from cbr.model.segment import solve_segment
-    from cbr.statics.loads import PlanarWrench
-    from cbr.statics.segment_loads import deflect_segment
-
     S = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
     none = S
     if args.lengths_mm is not None:
@@ -273,9 +255,6 @@ def _deflect_segment(args, geom, res, wrench):
 
 
 def _restore_segment(args, geom, res, wrench):
-    from cbr.model.segment import solve_segment
-    from cbr.statics.segment_loads import deflect_segment, restore_segment
-
     S = solve_segment(math.radians(args.alpha_deg), math.radians(args.delta_deg), geom, res)
     dfl = deflect_segment(S.backbone_lengths_m[:3], wrench, geom, S, args.wrench_frame)
     sol = restore_segment(S, wrench, args.target, res, args.wrench_frame)

@@ -77,6 +77,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.special import stdtrit  # the Student-t quantile (scipy.stats costs ~1 s to import)
 
 from cbr.errors import CbrError, ParameterError
 from cbr.model.circular import THETA_0, Calibration
@@ -253,8 +254,6 @@ class CalibrationFit:
 
 
 def _t_quantile(confidence: float, dof: float) -> float:
-    from scipy.special import stdtrit  # the Student-t quantile (scipy.stats costs ~1 s to import)
-
     return float(stdtrit(max(1.0, dof), 0.5 + 0.5 * confidence))
 
 
@@ -283,6 +282,7 @@ def _irls_weights(r: np.ndarray, robust: str | None, scale: float) -> np.ndarray
 
 
 def _solve(fun, jac, x0, robust, scale):
+    # scipy.optimize costs 0.2-0.8 s to import and nothing else in cbr needs it: only when a fit runs
     from scipy.optimize import least_squares
 
     res = least_squares(fun, x0, jac=jac, loss=robust or "linear", f_scale=scale, method="trf", x_scale="jac")

@@ -42,6 +42,7 @@ from teleop.session.summary import (
     TipTracking,
 )
 from teleop.transport import Node, free_port, key_prefix, loopback_endpoint, make_config, open_session
+from teleop.viz import VizProcess
 
 __all__ = ["STOP_TIMEOUT_S", "READY_TIMEOUT_S", "SessionOptions", "run_session"]
 
@@ -114,7 +115,6 @@ def run_session(o: SessionOptions, stop: StopFlag, log: TextIO = sys.stderr) -> 
         start("slave", ["--robot", o.robot_file] + (["--uncalibrated"] if o.uncalibrated else [])
               + (["--compensate", o.compensate] if o.compensate else []) + o.extra_slave_args)
         if o.viz:  # only subscribes: nothing waits for it, and the session goes on if it dies
-            from teleop.viz import VizProcess
             viz = VizProcess(o.robot_file, [loopback_endpoint(ports[n]) for n in names], free_port(), env=env)
             print(f"teleop session: viewer at {viz.url}", file=log)
         t_wait = time.monotonic()

@@ -14,6 +14,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from teleop.viz import format_viz_summary
+
 __all__ = ["SessionSummary", "PeriodError", "LoopCounts", "Latency", "TipTracking", "PoseRms", "Messages",
            "SlaveReport", "TipLoadReport", "format_summary"]
 
@@ -208,7 +210,6 @@ def format_summary(s: SessionSummary) -> str:
             rows.append(("compensator steps / errors / refused", f"{comp.get('steps')} / {comp.get('errors')} / "
                                                                  f"{comp.get('refused')}"))
     if s.viz is not None:
-        from teleop.viz import format_viz_summary
         rows.append(("viewer (teleop viz)", format_viz_summary(s.viz)))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

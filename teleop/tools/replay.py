@@ -45,6 +45,7 @@ from tqdm import tqdm
 
 import cbr
 import cbr.robots as robots
+import teleop.viz as viz
 from cbr.robots import DEFAULT_ROBOT
 from teleop.clock import Histogram, StopFlag, loop_thread_setup, restore_thread_scheduling, thread_scheduling
 from teleop.errors import ConfigError, TeleopError
@@ -52,6 +53,7 @@ from teleop.recording import is_derived_topic
 from teleop.recording.reader import open_scanner, read_summary
 from teleop.session import Monitor, SessionOptions, run_session
 from teleop.transport import Node, free_port, loopback_endpoint, make_config, open_session
+from teleop.viz import VizProcess
 
 __all__ = ["SPIN_NS", "READ_AHEAD", "Sink", "viz_sink", "viz_process", "recorded_robot_file", "ReplayOptions",
            "ReplayPlan", "plan_replay", "run_replay", "recorded_tracking", "resimulate", "format_resimulation",
@@ -547,8 +549,6 @@ def recorded_robot_file(path: str | Path) -> str:
 def viz_process(robot_file: str | None, path: str | Path, replay_port: int):
     """``teleop viz`` as its own process (``--viz``), subscribed to the replay's listen port ``replay_port``:
     it draws at its own rate and never takes the replay's GIL.  ``stop()`` it after the replay."""
-    from teleop.viz import VizProcess
-
     return VizProcess(robot_file or recorded_robot_file(path), [loopback_endpoint(replay_port)], free_port())
 
 
@@ -559,8 +559,6 @@ def viz_sink(robot_file: str | None, path: str | Path) -> Sink:
     only hands payloads over.  ``robot_file`` defaults to the recording's robot.  The sink's ``close()``
     stops the drawing thread and the meshcat server.
     """
-    from teleop import viz
-
     robot = robot_file or recorded_robot_file(path)
     server = viz.MeshcatServer(0)
     client = viz.MeshcatClient(server.zmq_url, viz.ZMQ_TIMEOUT_S, web_url=server.web_url)
