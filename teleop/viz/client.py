@@ -7,6 +7,7 @@ socket ``LINGER`` 0, so a dead or stuck server raises :class:`ViewerError` inste
 from __future__ import annotations
 
 import collections
+import json
 import time
 from typing import Any
 
@@ -120,6 +121,14 @@ class MeshcatClient:
         """Wait (at most ``timeout_s``) for the answer to the request in flight, if any."""
         if self._pending is not None:
             self._check(self._wait())
+
+    def stats(self) -> dict:
+        """The server's figures of its browsers (:meth:`teleop.viz.bridge.ViewerBridge.stats`)."""
+        reply = self._request([b"stats"])
+        try:
+            return json.loads(reply)
+        except ValueError:
+            raise ViewerError(f"the meshcat server answered no statistics: {reply[:200]!r}") from None
 
     def get_scene(self) -> str:
         """The scene as one static HTML page (meshcat's ``static_html``)."""

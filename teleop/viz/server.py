@@ -1,9 +1,11 @@
-"""The meshcat server: meshcat's ZMQ/WebSocket bridge as a child process bound to 127.0.0.1 only.
+"""The meshcat server: the ZMQ/WebSocket bridge (:class:`teleop.viz.bridge.ViewerBridge`) as a child process
+bound to 127.0.0.1 only.
 
 meshcat's own ``meshcat-server`` listens on every interface (tornado's ``listen(port)`` without an address);
 here both the web server and the ZMQ socket bind 127.0.0.1.  :class:`MeshcatServer` starts
-``python -m teleop.viz.server`` (the body :func:`serve_main`), reads the URLs it prints and drains its pipes.
-The child dies with its parent (``PR_SET_PDEATHSIG`` and a parent poll).
+``python -m teleop.viz.server`` (the body :func:`serve_main`), reads the URLs it prints, drains its pipes, and
+returns only once the page serves (a GET of ``/static/`` answering 200: the port is bound before the server's
+loop runs).  The child dies with its parent (``PR_SET_PDEATHSIG`` and a parent poll).
 """
 
 from __future__ import annotations
@@ -18,39 +20,37 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
+import urllib.error
+import urllib.request
 from typing import Any, Sequence
 
 import tornado.ioloop
-import tornado.web
 
 from teleop.transport import LOOPBACK
+from teleop.viz.bridge import ViewerBridge
 from teleop.viz.errors import ViewerError
 
-with warnings.catch_warnings():  # meshcat imports pyzmq's deprecated zmq.eventloop.ioloop
-    warnings.simplefilter("ignore", DeprecationWarning)
-    from meshcat.servers import zmqserver
+__all__ = ["MeshcatServer", "serve_main", "page_serves", "SERVER_START_TIMEOUT_S"]
 
-__all__ = ["MeshcatServer", "serve_main", "SERVER_START_TIMEOUT_S"]
-
-#: How long the meshcat server may take to print its URLs (s).
-SERVER_START_TIMEOUT_S = 20.0
+#: How long the meshcat server may take to print its URLs and serve its page (s).
+SERVER_START_TIMEOUT_S = 60.0
+#: Between two GETs of the page while the server starts (s).
+_HTTP_POLL_S = 0.05
 
 _PR_SET_PDEATHSIG = 1
 
 
-class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
-    """meshcat's bridge whose tornado application listens on 127.0.0.1 only."""
+#: GETs straight to the server: never through a proxy of the environment (``http_proxy``)
+_DIRECT = urllib.request.build_opener(urllib.request.ProxyHandler({}))
 
-    def make_app(self) -> tornado.web.Application:
-        app = super().make_app()
-        listen = app.listen
 
-        def listen_loopback(port: int, address: str | None = None, **kw: Any):
-            return listen(port, address=LOOPBACK, **kw)
-
-        app.listen = listen_loopback
-        return app
+def page_serves(url: str, timeout_s: float = 1.0) -> bool:
+    """Whether a GET of ``url`` answers 200 within ``timeout_s``."""
+    try:
+        with _DIRECT.open(url, timeout=timeout_s) as r:
+            return r.status == 200
+    except (urllib.error.URLError, OSError, ValueError):
+        return False
 
 
 def serve_main(argv: Sequence[str]) -> int:
@@ -73,7 +73,7 @@ def serve_main(argv: Sequence[str]) -> int:
         return 0  # the parent died before the death signal was armed
     zmq_url = f"tcp://{LOOPBACK}:{a.zmq_port}" if a.zmq_port else None
     try:
-        bridge = LoopbackBridge(zmq_url=zmq_url, host=LOOPBACK, port=a.web_port or None)
+        bridge = ViewerBridge(zmq_url=zmq_url, host=LOOPBACK, port=a.web_port or None)
     except OSError as exc:
         print(f"error=cannot listen on {LOOPBACK}:{a.web_port}: {exc}", flush=True)
         return 2
@@ -103,6 +103,8 @@ class MeshcatServer:
     """A meshcat server as a child process, bound to 127.0.0.1 (module docstring).
 
     ``web_port`` / ``zmq_port`` 0 take the first free port from 7000 / 6000.
+    Returns once the page serves; raises :class:`ViewerError` when the server
+    exits, cannot listen, or does not serve within ``start_timeout_s``.
     Attributes after start: ``web_url`` (``http://127.0.0.1:<port>/static/``),
     ``zmq_url``, ``web_port``, ``process``.
     """
@@ -143,6 +145,15 @@ class MeshcatServer:
         # drain both pipes so that the server never blocks on a full one
         for pipe, keep in ((out, None), (self.process.stderr, self._stderr_tail)):
             threading.Thread(target=self._drain, args=(pipe, keep), daemon=True).start()
+        while not page_serves(self.web_url, max(0.05, min(1.0, t_end - time.monotonic()))):
+            if self.process.poll() is not None:
+                raise ViewerError(f"the meshcat server exited with status {self.process.returncode} before "
+                                  f"serving its page: {self.stderr_tail()[-400:]}")
+            if time.monotonic() >= t_end:
+                self.close()
+                raise ViewerError(f"the meshcat server's page {self.web_url} did not answer within "
+                                  f"{start_timeout_s:g} s")
+            time.sleep(_HTTP_POLL_S)
 
     @staticmethod
     def _drain(pipe: Any, keep: collections.deque | None) -> None:
