@@ -60,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE.mcap")
     pl.add_argument("--rate", type=float, default=1.0, help="x the recorded speed (default 1)")
     pl.add_argument("--loop", action="store_true", help="start again at the end (until SIGINT or q)")
-    pl.add_argument("--start", type=float, default=0.0, metavar="S", help="from this offset after the first message (s)")
+    pl.add_argument("--start", type=float, default=0.0, metavar="S",
+                    help="from this offset after the first message (s)")
     pl.add_argument("--end", type=float, default=None, metavar="S", help="up to this offset (s; default the end)")
     pl.add_argument("--topics", action="append", default=[], metavar="GLOB",
                     help="only topics matching (after cbr/<robot>/, or whole keys; repeatable, comma-separated)")
@@ -129,7 +130,7 @@ def _replay(a: argparse.Namespace, stop) -> None:
             port = free_port()
             a.listen = (a.listen or []) + [loopback_endpoint(port)]
             viz = viz_process(a.robot, a.file, port)
-            print(f"teleop replay: viewer at {viz.url}", file=sys.stderr)
+            viz.when_ready(lambda url: print(f"teleop replay: viewer at {url}", file=sys.stderr, flush=True))
         try:
             r = run_replay(config_from_args(a, "replay"), a.file, o, stop)
         finally:

@@ -33,8 +33,9 @@ from teleop.transport import (
 )
 from teleop.viz.client import MeshcatClient
 from teleop.viz.errors import ViewerError
-from teleop.viz.options import DEFAULT_RATE_HZ, VizOptions
+from teleop.viz.options import DEFAULT_RATE_HZ, READY_PREFIX, VizOptions
 from teleop.viz.scene import Frame, RobotScene
+from teleop.viz.screenshot import ScreenshotJob
 from teleop.viz.server import MeshcatServer
 
 __all__ = ["VizNode", "run_viz", "STATS_FRAMES", "BUSY_RETRY_S"]
@@ -87,6 +88,9 @@ class VizNode:
         self.update_cpu_s: collections.deque[float] = collections.deque(maxlen=STATS_FRAMES)
         self.draw_times: collections.deque[float] = collections.deque(maxlen=STATS_FRAMES)
         self.error: str | None = None
+        #: set once a frame drawn from a plant state reached the server
+        self.state_drawn = threading.Event()
+        self._state_taken = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t_start = self._t_stop = None
@@ -157,7 +161,11 @@ class VizNode:
     def draw_once(self) -> int:
         """Draw the newest messages now; returns how many meshcat commands it sent."""
         t0, c0 = time.perf_counter(), time.thread_time()
-        n = self.scene.draw(self.take_frame())
+        f = self.take_frame()
+        self._state_taken = self._state_taken or f.bending_rad is not None
+        n = self.scene.draw(f)
+        if self._state_taken and not self.scene.unsent and not self.state_drawn.is_set():
+            self.state_drawn.set()
         if n:
             self.update_s.append(time.perf_counter() - t0)
             self.update_cpu_s.append(time.thread_time() - c0)
@@ -239,26 +247,40 @@ def run_viz(config: Any, prefix: str | None, o: VizOptions, stop: Any, log: Any 
     """The ``teleop viz`` node: subscribe to the robot's state, command, tracker and base topics
     (``cbr/<robot>/...``), draw the newest messages at ``o.rate_hz``.
 
-    Prints the viewer's URL on ``log`` as soon as the scene is loaded.  Returns
-    the node's statistics (:meth:`VizNode.stats` plus ``url``); raises
-    :class:`ViewerError` when the meshcat server dies or stops answering.
+    Prints the viewer's URL on ``log`` once the page serves and the scene is
+    loaded.  With ``o.screenshot``, a :class:`ScreenshotJob` pictures the live
+    page once the first state is drawn (``teleop viz: screenshot FILE`` on
+    ``log``); with ``o.seconds`` the node ends after both.  Returns the node's
+    statistics (:meth:`VizNode.stats` plus ``url``, ``browsers`` from the
+    server and ``screenshot``); raises :class:`ViewerError` when the meshcat
+    server dies or stops answering, or the screenshot fails.
     """
     desc = cbr.load_description(o.robot_file)
     prefix = prefix or key_prefix(desc.name)
     server = MeshcatServer(o.web_port)
-    node = None
+    node = shot = None
     try:
         client = MeshcatClient(server.zmq_url, o.zmq_timeout_s, web_url=server.web_url)
-        scene = RobotScene(desc, client)
+        scene = RobotScene(desc, client, base_geometry=o.base_geometry)
         for w in scene.warnings:
             print(f"teleop viz: warning: {w}", file=sys.stderr)
-        print(f"teleop viz: viewer at {server.web_url}", file=log, flush=True)
+        print(f"{READY_PREFIX}{server.web_url}", file=log, flush=True)
         node = Node(open_session(config), prefix, "viz")
         # a ring of one sample per topic: zenoh itself keeps only the newest, so no stale sample ever
         # reaches Python (the 1 kHz topics cost nothing here between two frames)
         inboxes = {t: node.inbox(t, 1) for t in VizNode.TOPICS}
         viz = VizNode(scene, o.rate_hz)
+        if o.screenshot:
+            shot = ScreenshotJob(server.web_url, o.screenshot, viz.state_drawn)
         t_end = None if o.seconds is None else time.monotonic() + o.seconds
+        reported = [False]
+
+        def report_screenshot() -> None:
+            if shot is not None and shot.done.is_set() and not reported[0]:
+                reported[0] = True
+                if shot.error is not None:
+                    raise ViewerError(f"screenshot: {shot.error}")
+                print(f"teleop viz: screenshot {shot.png}", file=log, flush=True)
 
         def poll() -> None:
             for topic, inbox in inboxes.items():
@@ -267,12 +289,26 @@ def run_viz(config: Any, prefix: str | None, o: VizOptions, stop: Any, log: Any 
             if not server.alive():
                 raise ViewerError(f"the meshcat server exited with status {server.process.returncode}: "
                                   f"{server.stderr_tail()[-300:]}")
+            report_screenshot()
 
-        viz.run(lambda: stop.is_set() or (t_end is not None and time.monotonic() >= t_end), poll)
+        def done() -> bool:
+            return stop.is_set() or (t_end is not None and time.monotonic() >= t_end
+                                     and (shot is None or shot.done.is_set()))
+
+        viz.run(done, poll)
+        report_screenshot()
         out = viz.stats()
         out["url"] = server.web_url
+        try:
+            out["browsers"] = client.stats()
+        except ViewerError:
+            out["browsers"] = None
+        if shot is not None:
+            out["screenshot"] = shot.result()
         return out
     finally:
+        if shot is not None:
+            shot.cancel()
         if node is not None:
             node.close()
         server.close()
