@@ -15,10 +15,12 @@ What the scene shows (world = the base URDF's root, m):
   uncompensated prediction, a red ball at the tip plus the predicted deflection (where the tip would be without
   compensation).
 
-The continuum robot is placed at ``T_world_bds`` (the base's attach frame and mount).  The camera looks at the
-robot's midpoint, which the scene is shifted to put at the viewer's origin (meshcat 0.3's orbit controls orbit
-the origin).  The poses of a frame are in the world (docs/messages.md); a tip that matches the BDS-frame tip
-instead (older recordings, whose poses were in segment 0's BDS) puts the markers in the BDS.
+The continuum robot is placed at ``T_world_bds`` (the base's attach frame and mount).  The camera frames the
+robot and the base's mount (:meth:`RobotScene.set_camera`), the scene shifted to put the framed point at the
+viewer's origin (meshcat 0.3's orbit controls orbit the origin); the markers are sized relative to the robot's
+length (``MARKER_SIZE_PER_LENGTH``) so that they show at that distance; ``base_geometry=False`` leaves the
+base's visuals out.  The poses of a frame are in the world (docs/messages.md); a tip that matches the BDS-frame
+tip instead (older recordings, whose poses were in segment 0's BDS) puts the markers in the BDS.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import pinocchio as pin
+import umsgpack
 
 from cbr.description import RobotDescription
 from cbr.kinematics.base import transform_from_position_rpy
@@ -88,6 +91,19 @@ FORCE_ARROW_M_PER_N = 0.02
 FORCE_ARROW_MIN_N = 1e-3
 #: The base is redrawn (one request per visual of its URDF) when a joint moved more than this (m or rad).
 BASE_REDRAW_TOL = 1e-5
+#: Marker size (a triad's axis length) per metre of the continuum robot's length: the target's ball, the tracker's
+#: cube and the prediction's ball are fractions of it (``MARKER_*_FRACTION``), so that they show at the default
+#: camera distance (``CAMERA_DISTANCE_FACTOR`` robot lengths) whatever the robot's size.
+MARKER_SIZE_PER_LENGTH = 0.25
+MARKER_TARGET_FRACTION = 0.4  # the target's ball radius (translucent: the tip and the tracker show through)
+MARKER_TRACKER_FRACTION = 0.3  # the tracker's cube edge
+MARKER_PREDICTION_FRACTION = 0.2  # the prediction's ball radius
+#: Default camera: distance (robot lengths) from the framed point, azimuth and elevation (deg, world), and the
+#: framed span along the robot's axis from the mount (robot lengths, BDS z: negative is into the base).
+CAMERA_DISTANCE_FACTOR = 1.4
+CAMERA_AZIMUTH_DEG = 120.0
+CAMERA_ELEVATION_DEG = 15.0
+CAMERA_SPAN = (-0.7, 1.0)
 #: Sides of a backbone tube's cross-section.
 TUBE_SIDES = 10
 #: Points per subsegment along a drawn backbone.
@@ -102,8 +118,16 @@ NODE_BASE = "cbr/base"
 NODE_CONTINUUM = "cbr/continuum"
 
 
+def _packed(x: np.ndarray, code: int, type_name: str, normalized: bool = False) -> dict:
+    """A (n, k) array as meshcat's packed typed array (a msgpack extension its viewer decodes)."""
+    return {"itemSize": int(x.shape[1]), "type": type_name, "normalized": normalized,
+            "array": umsgpack.Ext(code, np.ascontiguousarray(x).tobytes())}
+
+
 class MeshData(mg.Geometry):
-    """A triangle mesh with per-vertex normals and colours (meshcat's TriangularMeshGeometry has no normals)."""
+    """A triangle mesh with per-vertex normals and colours (meshcat's TriangularMeshGeometry has no normals),
+    packed small: positions float32, normals int8 and colours uint8 (both normalized by the viewer), indices
+    uint16 when the mesh has fewer than 65536 vertices, so that a frame is about half the float32 size."""
 
     def __init__(self, mesh: Mesh):
         super().__init__()
@@ -111,11 +135,16 @@ class MeshData(mg.Geometry):
 
     def lower(self, object_data: Any) -> dict:
         m = self.mesh
-        attrs = {"position": mg.pack_numpy_array(m.vertices.astype(np.float32).T),
-                 "normal": mg.pack_numpy_array(m.normals.astype(np.float32).T),
-                 "color": mg.pack_numpy_array(m.colors.astype(np.float32).T)}
-        return {"uuid": self.uuid, "type": "BufferGeometry",
-                "data": {"attributes": attrs, "index": mg.pack_numpy_array(m.faces.astype(np.uint32).T)}}
+        normals = np.clip(np.rint(m.normals * 127.0), -127, 127).astype(np.int8)
+        colors = np.clip(np.rint(m.colors * 255.0), 0, 255).astype(np.uint8)
+        attrs = {"position": _packed(m.vertices.astype(np.float32), 0x17, "Float32Array"),
+                 "normal": _packed(normals, 0x11, "Int8Array", normalized=True),
+                 "color": _packed(colors, 0x12, "Uint8Array", normalized=True)}
+        if m.vertices.shape[0] < 65536:
+            index = _packed(m.faces.astype(np.uint16).reshape(-1, 1), 0x14, "Uint16Array")
+        else:
+            index = _packed(m.faces.astype(np.uint32).reshape(-1, 1), 0x16, "Uint32Array")
+        return {"uuid": self.uuid, "type": "BufferGeometry", "data": {"attributes": attrs, "index": index}}
 
 
 class Group(mg.Object):
@@ -171,11 +200,12 @@ class RobotScene:
     content, moved only when the base joints change.  The continuum robot and
     the markers are one three.js group (``NODE_CONTINUUM``) replaced by one
     ``set_object`` per drawn frame: one request to the server per frame.
+    ``base_geometry`` False: the base's visuals are not loaded (the robot is still placed by its joints).
     Raises :class:`ViewerError` when the server stops answering.
     """
 
     def __init__(self, description: RobotDescription, client: MeshcatClient, *,
-                 q_base: Sequence[float] | None = None, camera: bool = True):
+                 q_base: Sequence[float] | None = None, camera: bool = True, base_geometry: bool = True):
         self.description = description
         self.client = client
         self.vis = meshcat.Visualizer(window=client)
@@ -193,7 +223,8 @@ class RobotScene:
             self.q_base = np.zeros(0)
         self._T_no_base = transform_from_position_rpy(description.base_position_m, description.base_rpy_rad)
         self.vis[NODE_ROOT].delete()
-        self._load_base()
+        if base_geometry:
+            self._load_base()
         self.T_world_bds = self._world_from_bds(self.q_base)
         self._build_static()
         if camera:
@@ -248,36 +279,48 @@ class RobotScene:
         self._sec_radius = [s.geometry.tubes[0].outer_diameter_m / 2 for s in self.robot.segments]
         self._pri_radius = [s.geometry.tubes[3].outer_diameter_m / 2 for s in self.robot.segments]
         self._faces_cache: dict[tuple[int, int], np.ndarray] = {}
-        #: marker size (m): a triad's axis length
-        self.marker_size_m = r = max(2e-3, 0.12 * self.robot.segments[0].geometry.length_m)
+        #: the continuum robot's length (m) and the marker size (m): a triad's axis length
+        self.length_m = sum(s.geometry.length_m for s in self.robot.segments)
+        self.marker_size_m = r = MARKER_SIZE_PER_LENGTH * self.length_m
         self._tip_triad = triad_mesh(r, r / 15)
         self._target_triad = triad_mesh(0.8 * r, r / 20)
-        self._target_ball = sphere_mesh(r / 4, COLOR_TARGET)
-        self._tracker_box = box_mesh(r / 3, COLOR_TRACKER)
-        self._prediction_ball = sphere_mesh(r / 6, COLOR_PREDICTION)
+        self._target_ball = sphere_mesh(MARKER_TARGET_FRACTION * r, COLOR_TARGET)
+        self._tracker_box = box_mesh(MARKER_TRACKER_FRACTION * r, COLOR_TRACKER)
+        self._prediction_ball = sphere_mesh(MARKER_PREDICTION_FRACTION * r, COLOR_PREDICTION)
         # opaque parts: colours per vertex; translucent ones (disks, the target's ball) share one material
         self._mat_opaque = mg.MeshPhongMaterial(color=0xFFFFFF, vertexColors=True)
         self._mat_glass = mg.MeshPhongMaterial(color=0xFFFFFF, vertexColors=True, opacity=0.45, transparent=True)
 
-    def set_camera(self, distance_factor: float = 2.0, azimuth_deg: float = -60.0, elevation_deg: float = 20.0) -> None:
-        """Look at the continuum robot (its straight midpoint) from ``distance_factor`` times its length.
+    def set_camera(self, distance_factor: float = CAMERA_DISTANCE_FACTOR, azimuth_deg: float = CAMERA_AZIMUTH_DEG,
+                   elevation_deg: float = CAMERA_ELEVATION_DEG, span: tuple[float, float] = CAMERA_SPAN) -> None:
+        """Frame the continuum robot and the base's mount: look at the middle of ``span`` (robot lengths along
+        its straight axis from the mount, BDS z) from ``distance_factor`` robot lengths, at ``azimuth_deg`` and
+        ``elevation_deg`` in the world.  The defaults put the shipped stage's wall behind the camera and keep
+        the tip's region, the markers and the mount in the picture, not the whole stage.
 
         meshcat 0.3's orbit controls always orbit the viewer's origin, so the
-        scene (``NODE_ROOT`` and the grid) is shifted to put the robot's
-        midpoint there; ``camera_target_world`` keeps the point (m, world).
+        scene (``NODE_ROOT`` and the grid) is shifted to put the framed point
+        there; ``camera_target_world`` keeps the point (m, world).  The camera's
+        near plane is a tenth of its distance (meshcat's 10 mm would cut a small robot).
         """
-        L = sum(s.geometry.length_m for s in self.robot.segments)
-        target = (self.T_world_bds @ np.array([0.0, 0.0, 0.55 * L, 1.0]))[:3]
-        d = max(distance_factor * L, 0.02)
+        L = self.length_m
+        target = (self.T_world_bds @ np.array([0.0, 0.0, 0.5 * (span[0] + span[1]) * L, 1.0]))[:3]
+        d = max(distance_factor * L, 0.01)
         az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
         off = d * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         shift = translation_matrix(-target)
         self.vis[NODE_ROOT].set_transform(shift)
         self.vis["/Grid"].set_transform(shift)
+        self.vis["/Grid"].set_property("visible", False)  # meshcat's 0.5 m cells: a line at the horizon here
         self.vis["/Axes"].set_property("visible", False)
         # the camera node is three.js' (y up): (x, z, -y) of the world offset
-        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [off[0], off[2], -off[1]])
+        camera = self.vis["/Cameras/default/rotated/<object>"]
+        camera.set_property("position", [off[0], off[2], -off[1]])
+        camera.set_property("near", d / 10)
         self.camera_target_world = target
+        #: the picture's right and up directions in the world (unit)
+        self.camera_right_world = np.array([-math.sin(az), math.cos(az), 0.0])
+        self.camera_up_world = np.cross(self.camera_right_world, -off / d)
 
     # ------------------------------------------------------------------ per frame
 
@@ -338,9 +381,10 @@ class RobotScene:
         if frame.q_base is not None and self.wholebody is not None and frame.q_base.shape == self.q_base.shape \
                 and np.max(np.abs(frame.q_base - self.q_base), initial=0.0) > BASE_REDRAW_TOL:
             self.q_base = np.array(frame.q_base, dtype=float)
-            self.base_viz.display(self.q_base)
+            if self.base_viz is not None:
+                self.base_viz.display(self.q_base)
+                sent += len(self.base_viz.visual_model.geometryObjects)
             self.T_world_bds = self._world_from_bds(self.q_base)
-            sent += len(self.base_viz.visual_model.geometryObjects)
             self._dirty = True
         now = self._now
         if frame.bending_rad is not None:
