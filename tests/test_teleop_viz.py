@@ -360,9 +360,16 @@ def test_bad_viz_options_are_one_line_and_status_2(procs, tmp_path):
 # ---------------------------------------------------------------- a session whose viewer dies
 
 def test_session_goes_on_when_the_viz_process_is_killed(tmp_path, procs):
+    from teleop.viz.server import page_serves
     summary = tmp_path / "s.json"
     p = procs([sys.executable, "-m", "teleop.cli", "session", "--seconds", "6", "--viz",
                "--summary-json", str(summary)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []  # stderr as it comes (the URL line), stdout at the end
+    outs: list[str] = []
+    readers = [threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True),
+               threading.Thread(target=lambda: outs.append(p.stdout.read()), daemon=True)]
+    for t in readers:
+        t.start()
     viz = server = None
     t_end = time.monotonic() + 20
     while time.monotonic() < t_end and server is None:
@@ -373,12 +380,17 @@ def test_session_goes_on_when_the_viz_process_is_killed(tmp_path, procs):
         time.sleep(0.05)
     assert server is not None, "the session started no viz process with a meshcat server"
     web_port = int(cmdline(viz).split("--web-port ")[1].split()[0])
-    while time.monotonic() < t_end and not listening(web_port):
+    url = f"http://127.0.0.1:{web_port}/static/"
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and not (any("viewer at" in ln for ln in lines) and page_serves(url, 0.5)):
         time.sleep(0.05)
-    assert listening(web_port), "the viewer never listened"
+    assert listening(web_port) and page_serves(url), "the viewer never served"
     time.sleep(1.0)  # let it draw while the session runs
     os.kill(viz, signal.SIGKILL)
-    out, err = p.communicate(timeout=40)
+    p.wait(timeout=40)
+    for t in readers:
+        t.join(5)
+    out, err = "".join(outs), "".join(lines)
     assert p.returncode == 0, err[-2000:]
     s = json.loads(summary.read_text())
     assert s["exit_codes"] and all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
