@@ -22,12 +22,16 @@ Three ways to run it:
   message with ``submit_payload(topic, payload)`` (raw bytes as on zenoh) or ``submit(topic, decoded)``;
   ``stop()`` returns the statistics;
 * as a child process, :class:`VizProcess` (what ``teleop session --viz`` runs): the control loop never waits
-  for it, and if it dies the session goes on.
+  for it, and if it dies the session goes on; it says when its page serves (``ready``, ``when_ready``).
 
-The meshcat server (:class:`MeshcatServer`, :mod:`teleop.viz.server`) is meshcat's ZMQ/WebSocket bridge bound
-to 127.0.0.1 only, a child that dies with its parent; every request of :class:`MeshcatClient` has a timeout
-(``ZMQ_TIMEOUT_S``), so a dead or stuck server raises :class:`ViewerError` instead of hanging the node.
-Meshes: :mod:`teleop.viz.meshes`; pictures: :func:`chromium_screenshot` (:mod:`teleop.viz.screenshot`).
+The meshcat server (:class:`MeshcatServer`, :mod:`teleop.viz.server`) is a child that dies with its parent,
+bound to 127.0.0.1 only and handed out once its page serves; its bridge (:mod:`teleop.viz.bridge`) answers each
+request before it writes to the browsers, and gives each browser the newest frame when it has taken the last
+one, so any number of browsers stall neither the server nor the drawing loop.  Every request of
+:class:`MeshcatClient` has a timeout (``ZMQ_TIMEOUT_S``), so a dead or stuck server raises :class:`ViewerError`
+instead of hanging the node.  Meshes: :mod:`teleop.viz.meshes`; pictures of the live page:
+:func:`chromium_screenshot` (:mod:`teleop.viz.screenshot`, headless Chromium over the DevTools protocol;
+``teleop viz --screenshot``).
 
 A light face.  The names of :mod:`~teleop.viz.options`, :mod:`~teleop.viz.process`,
 :mod:`~teleop.viz.screenshot` and :class:`ViewerError` are imported here; the heavy ones (``_HEAVY``: the

@@ -23,6 +23,7 @@ messages written and superseded.
 
 from __future__ import annotations
 
+import collections
 import json
 import socket
 import sys
@@ -118,7 +119,7 @@ class ViewerBridge(zmqserver.ZMQWebSocketBridge):
     def __init__(self, *args: Any, **kw: Any):
         self._browsers: dict[Any, _Browser] = {}
         self.browsers_seen = 0
-        self._gone: list[dict] = []  # the statistics of the browsers that left
+        self._gone: collections.deque[dict] = collections.deque(maxlen=100)  # of the browsers that left, newest
         super().__init__(*args, **kw)
 
     def make_app(self) -> tornado.web.Application:
@@ -210,9 +211,10 @@ class ViewerBridge(zmqserver.ZMQWebSocketBridge):
         return {"written": b.written, "superseded": b.outbox.superseded, "waiting": len(b.outbox)}
 
     def stats(self) -> dict:
-        """Browsers connected now and so far; per browser (connected ones first): messages written, superseded."""
+        """Browsers connected now and so far; per browser (the connected ones, then the last 100 gone): messages
+        written, superseded and waiting."""
         return {"browsers": len(self._browsers), "browsers_seen": self.browsers_seen,
-                "per_browser": [self._browser_stats(b) for b in self._browsers.values()] + self._gone}
+                "per_browser": [self._browser_stats(b) for b in self._browsers.values()] + list(self._gone)}
 
     def handle_zmq(self, frames: list[bytes]) -> None:
         try:

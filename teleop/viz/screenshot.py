@@ -142,6 +142,10 @@ def chromium_screenshot(url: str, png: str, size: tuple[int, int] = (800, 600), 
                 (os.POSIX_SPAWN_DUP2, err.fileno(), 2),
                 (os.POSIX_SPAWN_DUP2, cmd_r, 3),
                 (os.POSIX_SPAWN_DUP2, out_w, 4)])
+        except OSError as exc:
+            os.close(cmd_w)
+            os.close(out_r)
+            raise ViewerError(f"cannot start {exe}: {exc}") from None
         finally:
             os.close(cmd_r)
             os.close(out_w)
