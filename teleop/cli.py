@@ -130,7 +130,7 @@ def _replay(a: argparse.Namespace, stop) -> None:
             port = free_port()
             a.listen = (a.listen or []) + [loopback_endpoint(port)]
             viz = viz_process(a.robot, a.file, port)
-            print(f"teleop replay: viewer at {viz.url}", file=sys.stderr)
+            viz.when_ready(lambda url: print(f"teleop replay: viewer at {url}", file=sys.stderr, flush=True))
         try:
             r = run_replay(config_from_args(a, "replay"), a.file, o, stop)
         finally:
