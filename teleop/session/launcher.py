@@ -116,7 +116,7 @@ def run_session(o: SessionOptions, stop: StopFlag, log: TextIO = sys.stderr) -> 
               + (["--compensate", o.compensate] if o.compensate else []) + o.extra_slave_args)
         if o.viz:  # only subscribes: nothing waits for it, and the session goes on if it dies
             viz = VizProcess(o.robot_file, [loopback_endpoint(ports[n]) for n in names], free_port(), env=env)
-            print(f"teleop session: viewer at {viz.url}", file=log)
+            viz.when_ready(lambda url: print(f"teleop session: viewer at {url}", file=log, flush=True))
         t_wait = time.monotonic()
         while not (mon.plant_seen and mon.slave_seen):
             mon.poll()
